@@ -211,7 +211,7 @@ def network_reward(state: EnvState, params: EnvParams, cfg: EnvConfig) -> dict[s
         cfg.mu_mode,
     )
     per_stream = physics.stream_reward(gamma, power_w, params.p_max_w)
-    team = jnp.sum(per_stream)
+    team = physics.unrolled_sum(physics.unrolled_sum(per_stream, axis=1), axis=0)
     if cfg.reward_mode == "team":
         agent = jnp.broadcast_to(team, (cfg.num_uavs,))
     else:

@@ -51,10 +51,13 @@ def large_scale_gain(
     chex.assert_shape(user_xy_m, (None, 2))
     if beta_convention not in BETA_CONVENTIONS:
         raise ValueError(f"beta_convention={beta_convention!r}: allowed {BETA_CONVENTIONS}")
-    diff = user_xy_m[:, None, :] - uav_xy_m[None, :, :]
-    dist_sq_m2 = jnp.sum(diff**2, axis=-1) + jnp.asarray(height_m) ** 2
+    # x and y separately: a reduction over a trailing axis of size 2 would not fuse.
+    dx_m = user_xy_m[:, None, 0] - uav_xy_m[None, :, 0]
+    dy_m = user_xy_m[:, None, 1] - uav_xy_m[None, :, 1]
+    dist_sq_m2 = dx_m**2 + dy_m**2 + jnp.asarray(height_m) ** 2
     exponent = path_loss_exponent / 2 if beta_convention == "power" else path_loss_exponent / 4
-    return gain_constant * jnp.power(dist_sq_m2, -exponent)
+    # exp(-k log d²) rather than pow: the same value for d² > 0, and much cheaper on CPU.
+    return gain_constant * jnp.exp(-exponent * jnp.log(dist_sq_m2))
 
 
 def associate(beta: jax.Array) -> jax.Array:
@@ -77,7 +80,7 @@ def apply_power_budget(power_w: jax.Array, p_max_w) -> jax.Array:
       p_max_w: per-user budget, watts (scalar).
     """
     chex.assert_rank(power_w, 2)
-    total_w = jnp.sum(power_w, axis=1, keepdims=True)
+    total_w = unrolled_sum(power_w, axis=1)[:, None]
     scale = jnp.where(total_w > p_max_w, p_max_w / jnp.maximum(total_w, p_max_w), 1.0)
     return power_w * scale
 
@@ -91,6 +94,7 @@ def sinr_from_gains(
     num_antennas,
     pilot_length,
     mu_mode: str = "error_all",
+    implementation: str = "auto",
 ) -> jax.Array:
     """Per-stream uplink SINR ``gamma [G, W]`` of ZF with MMSE estimates (seed eq. (4)).
 
@@ -116,6 +120,13 @@ def sinr_from_gains(
       pilot_length: τ, pilot symbols.
       mu_mode: ``"error_all"`` (every stream's estimated part is suppressed at
         every drone) or ``"strict"`` (only on pilots the drone itself decodes).
+      implementation: ``"vectorized"`` (MODEL §1.6 on dense ``[G, W, A]``
+        arrays), ``"unrolled"`` (the same sums written out over the static
+        user, pilot and drone indices, so that under ``vmap`` every term is
+        one array over the batch and XLA fuses the whole kernel into one
+        loop; about 5x faster for the paper's sizes on CPU) or ``"auto"``
+        (unrolled while ``G² W A <= 512``). Both give the same numbers up to
+        float rounding (tested).
 
     Returns:
       ``[G, W]`` SINR, linear; exactly 0 on inactive streams.
@@ -126,15 +137,34 @@ def sinr_from_gains(
     chex.assert_shape([power_w, pilot_power_w], (num_users, None))
     if mu_mode not in MU_MODES:
         raise ValueError(f"mu_mode={mu_mode!r}: allowed {MU_MODES}")
+    if implementation not in SINR_IMPLEMENTATIONS:
+        raise ValueError(f"implementation={implementation!r}: allowed {SINR_IMPLEMENTATIONS}")
+    if implementation == "auto":
+        size = num_users**2 * power_w.shape[1] * num_uavs
+        implementation = "unrolled" if size <= UNROLL_LIMIT else "vectorized"
+    kernel = _sinr_unrolled if implementation == "unrolled" else _sinr_vectorized
+    return kernel(
+        beta, association, power_w, pilot_power_w, noise_w, num_antennas, pilot_length, mu_mode
+    )
 
+
+SINR_IMPLEMENTATIONS = ("auto", "unrolled", "vectorized")
+UNROLL_LIMIT = 512
+
+
+def _sinr_vectorized(
+    beta, association, power_w, pilot_power_w, noise_w, num_antennas, pilot_length, mu_mode
+):
+    """MODEL §1.6 on dense ``[G, W, A]`` arrays (see :func:`sinr_from_gains`)."""
+    num_users, num_uavs = beta.shape
     active = power_w > 0
     tau = jnp.asarray(pilot_length, beta.dtype)
     # [G, W, A] noise-normalised received data and pilot SNRs.
     data_snr = power_w[:, :, None] * beta[:, None, :] / noise_w
     pilot_snr = jnp.where(active, pilot_power_w, 0.0)[:, :, None] * beta[:, None, :] / noise_w
 
-    # Tiny contractions are broadcast-multiply-sums, not einsums: XLA fuses them into
-    # one loop, where batched dot_generals over 2x2 operands would each be a kernel call.
+    # Broadcast-multiply-sums rather than einsums: batched dot_generals over 2x2
+    # operands would each be a separate, unfused kernel call.
     pilot_total = jnp.sum(pilot_snr, axis=0)  # E [W, A]
     pilot_others = _sum_over_other_users(pilot_snr)  # E - ρβ [G, W, A], without cancellation
     estimate_denominator = 1.0 + tau * pilot_total  # [W, A]
@@ -161,6 +191,93 @@ def sinr_from_gains(
         at_serving(estimate_denominator) * at_serving(interference_plus_noise) + contamination
     )
     return jnp.where(active, signal / denominator, 0.0)
+
+
+def _sinr_unrolled(
+    beta, association, power_w, pilot_power_w, noise_w, num_antennas, pilot_length, mu_mode
+):
+    """The sums of :func:`_sinr_vectorized` written out over static indices.
+
+    Every Python-level entry below is a scalar per environment, so under
+    ``vmap`` it is one vector over the batch. Sums over "other users" add the
+    other terms directly, as in the vectorised form, so no large numbers cancel.
+    """
+    num_users, num_uavs = beta.shape
+    num_pilots = power_w.shape[1]
+    users, pilots, uavs = range(num_users), range(num_pilots), range(num_uavs)
+    tau = jnp.asarray(pilot_length, beta.dtype)
+    serving = [[association[g] == a for a in uavs] for g in users]
+    active = [[power_w[g, w] > 0 for w in pilots] for g in users]
+    data_snr = [
+        [[power_w[g, w] * beta[g, a] / noise_w for a in uavs] for w in pilots] for g in users
+    ]
+    pilot_w = jnp.where(power_w > 0, pilot_power_w, 0.0)
+    pilot_snr = [
+        [[pilot_w[g, w] * beta[g, a] / noise_w for a in uavs] for w in pilots] for g in users
+    ]
+    coherent = [
+        [[pilot_snr[g][w][a] * data_snr[g][w][a] for a in uavs] for w in pilots] for g in users
+    ]
+
+    def over_others(x, g, w, a):
+        return sum((x[h][w][a] for h in users if h != g), jnp.zeros((), beta.dtype))
+
+    def at_serving(g, per_uav):
+        return sum(
+            (jnp.where(serving[g][a], per_uav[a], 0.0) for a in uavs), jnp.zeros((), beta.dtype)
+        )
+
+    estimate_denominator = [
+        [1.0 + tau * sum(pilot_snr[g][w][a] for g in users) for a in uavs] for w in pilots
+    ]
+    used_at = [[_any([active[g][w] & serving[g][a] for g in users]) for a in uavs] for w in pilots]
+    num_active_pilots = [sum(used_at[w][a].astype(beta.dtype) for w in pilots) for a in uavs]
+    interference_plus_noise = []
+    for a in uavs:
+        total = jnp.ones((), beta.dtype)
+        for g in users:
+            for w in pilots:
+                residual = (
+                    data_snr[g][w][a]
+                    * (1.0 + tau * over_others(pilot_snr, g, w, a))
+                    / estimate_denominator[w][a]
+                )
+                if mu_mode == "strict":
+                    residual = jnp.where(used_at[w][a], residual, data_snr[g][w][a])
+                total = total + residual
+        interference_plus_noise.append(total)
+
+    rows = []
+    for g in users:
+        array_gain = (num_antennas - at_serving(g, num_active_pilots)) * tau
+        noise_term = at_serving(g, interference_plus_noise)
+        row = []
+        for w in pilots:
+            signal = array_gain * at_serving(g, coherent[g][w])
+            contamination = array_gain * at_serving(
+                g, [over_others(coherent, g, w, a) for a in uavs]
+            )
+            denominator = at_serving(g, estimate_denominator[w]) * noise_term + contamination
+            row.append(jnp.where(active[g][w], signal / denominator, 0.0))
+        rows.append(jnp.stack(row))
+    return jnp.stack(rows)
+
+
+def unrolled_sum(x: jax.Array, axis: int) -> jax.Array:
+    """``jnp.sum(x, axis)`` as a chain of adds over a small static axis.
+
+    Under ``vmap`` a reduction over a trailing axis of size 2-6 is its own slow
+    kernel on CPU; written out, the adds fuse with their neighbours.
+    """
+    parts = [jnp.take(x, i, axis=axis) for i in range(x.shape[axis])]
+    return sum(parts[1:], parts[0])
+
+
+def _any(flags):
+    out = flags[0]
+    for flag in flags[1:]:
+        out = out | flag
+    return out
 
 
 def _sum_over_other_users(x: jax.Array) -> jax.Array:

@@ -14,6 +14,7 @@ from tests.conftest import x64
 R2_USERS = [[100.0, 100.0], [400.0, 350.0]]
 # Hypothesis draws many shapes; one compiled program per shape beats op-by-op dispatch.
 sinr = jax.jit(jaxuav.sinr, static_argnames=("mu_mode", "beta_convention", "pilot_power_mode"))
+sinr_kernel = jax.jit(jaxuav.sinr_from_gains, static_argnames=("mu_mode", "implementation"))
 
 
 def one_link_se(precision_tol, power_w=0.5, **kw):
@@ -269,3 +270,20 @@ def test_sinr_is_differentiable_in_positions():
     grad = jax.grad(total_se)(jnp.array([[120.0, 100.0], [400.0, 350.0]]))
     assert np.all(np.isfinite(grad))
     assert grad[0, 0] < 0  # moving drone 0 back towards its user (x = 100) raises the rate
+
+
+@settings(max_examples=60, deadline=None)
+@given(networks(), st.sampled_from(["error_all", "strict"]))
+def test_unrolled_kernel_equals_vectorized_kernel(net, mu_mode):
+    uav, users, power, antennas = net
+    with x64(True):
+        params = params_for(uav, users, antennas, pilots=power.shape[1])
+        beta = jaxuav.large_scale_gain(jnp.asarray(uav), params.user_xy_m, 100.0, 2.0, 1.0)
+        args = (beta, jaxuav.associate(beta), jnp.asarray(power), jnp.asarray(power), 1e-8)
+        kernels = {
+            impl: np.asarray(
+                sinr_kernel(*args, antennas, 10.0, mu_mode=mu_mode, implementation=impl)
+            )
+            for impl in ("unrolled", "vectorized")
+        }
+        np.testing.assert_allclose(kernels["unrolled"], kernels["vectorized"], rtol=1e-12)
