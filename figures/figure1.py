@@ -1,0 +1,73 @@
+"""Figure 1 of the paper from a saved run: cumulative reward per episode, stacked by (user, pilot).
+
+    python -m figures.figure1 runs/<run> [--out figure1.png]
+
+Stacked areas are the seed-mean per-episode reward of every (user, pilot) pair
+(seed Fig. 1's colours); the black line is the 50-episode moving average of the
+team reward (mean over seeds, band = min..max over seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from train import io  # noqa: E402
+
+
+def moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` episodes along the last axis."""
+    c = np.cumsum(np.pad(x, [(0, 0)] * (x.ndim - 1) + [(1, 0)]), axis=-1)
+    n = np.arange(1, x.shape[-1] + 1)
+    lo = np.maximum(n - window, 0)
+    return (c[..., n] - c[..., lo]) / (n - lo)
+
+
+def plot_run(run_dir: Path, out: Path | None = None, window: int = 50, lines=None) -> Path:
+    """Draw the figure; ``lines`` maps a label to a horizontal reference value."""
+    run_dir = Path(run_dir)
+    m = io.load_npz(run_dir / "metrics.npz")
+    team = m.get("team_reward", m["episode_reward"][..., 0])  # [S, E]
+    episodes = np.arange(1, team.shape[1] + 1)
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    if "stream_reward" in m:
+        streams = m["stream_reward"].mean(axis=0)  # [E, G, W]
+        num_users, num_pilots = streams.shape[1:]
+        labels = [
+            f"user {g + 1}, pilot {w + 1}" for g in range(num_users) for w in range(num_pilots)
+        ]
+        ax.stackplot(episodes, streams.reshape(len(episodes), -1).T, labels=labels, alpha=0.8)
+    avg = moving_average(team, window)
+    ax.plot(episodes, avg.mean(axis=0), color="black", lw=1.5, label=f"{window}-episode average")
+    if team.shape[0] > 1:
+        ax.fill_between(episodes, avg.min(axis=0), avg.max(axis=0), color="black", alpha=0.15)
+    for label, value in (lines or {}).items():
+        ax.axhline(value, ls="--", lw=1.2, label=label)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("cumulative reward")
+    ax.set_title(f"{run_dir.name}: {team.shape[0]} seed(s)")
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    out = Path(out) if out else run_dir / "figure1.png"
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--out", type=Path)
+    p.add_argument("--window", type=int, default=50)
+    args = p.parse_args(argv)
+    print(plot_run(args.run_dir, args.out, args.window))
+
+
+if __name__ == "__main__":
+    main()

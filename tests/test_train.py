@@ -1,0 +1,231 @@
+"""The DQN trainer: replay memory, network, schedule, determinism, chunking, resume, learning."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from train import cli, driver, replay
+from train.config import DQNConfig, preset
+from train.dqn import epsilon, make_chunk, make_train, seed_keys
+from train.evaluate import evaluate
+from train.network import OneHotDense
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny(**kw):
+    return preset("tiny", **kw)
+
+
+def example(num_agents=2):
+    return replay.Transition(
+        obs=jnp.zeros((num_agents,), jnp.int32),
+        action=jnp.zeros((num_agents,), jnp.int32),
+        reward=jnp.zeros((num_agents,), jnp.float32),
+        next_obs=jnp.zeros((num_agents,), jnp.int32),
+        terminated=jnp.zeros((num_agents,), bool),
+    )
+
+
+def test_replay_wraps_around_and_keeps_the_newest():
+    memory = replay.init(example(), capacity=3)
+    for t in range(5):
+        tr = example().replace(obs=jnp.array([t, 10 + t], jnp.int32))
+        memory = replay.add(memory, tr)
+    assert int(memory.size) == 3 and int(memory.position) == 5 % 3
+    np.testing.assert_array_equal(np.sort(memory.data.obs[0]), [2, 3, 4])
+    np.testing.assert_array_equal(np.sort(memory.data.obs[1]), [12, 13, 14])
+
+
+def test_replay_samples_only_valid_slots_per_agent():
+    memory = replay.init(example(), capacity=50)
+    assert not bool(replay.can_sample(memory, 10))
+    for t in range(12):
+        memory = replay.add(memory, example().replace(obs=jnp.array([t, 100 + t], jnp.int32)))
+    assert bool(replay.can_sample(memory, 10))
+    batch = replay.sample(memory, jax.random.key(0), 2000)
+    assert batch.obs.shape == (2, 2000)
+    assert set(np.unique(batch.obs[0])) == set(range(12))
+    assert set(np.unique(batch.obs[1])) == set(range(100, 112))
+
+
+def test_replay_rejects_bad_capacity_and_dtype():
+    with pytest.raises(ValueError, match="capacity"):
+        replay.init(example(), 0)
+    memory = replay.init(example(), 4)
+    with pytest.raises(AssertionError):
+        replay.add(memory, example().replace(reward=jnp.zeros((2,), jnp.int32)))
+
+
+def test_one_hot_gather_equals_dense_on_one_hot():
+    gather = OneHotDense(num_inputs=37, features=5)
+    dense = nn.Dense(5)
+    idx = jnp.array([0, 3, 36, 3])
+    params = gather.init(jax.random.key(0), idx)
+    out_dense = dense.apply(params, jax.nn.one_hot(idx, 37))
+    np.testing.assert_allclose(gather.apply(params, idx), out_dense, rtol=1e-6, atol=1e-6)
+    assert jax.tree.map(jnp.shape, params) == jax.tree.map(
+        jnp.shape, dense.init(jax.random.key(0), jnp.zeros((1, 37)))
+    )
+
+
+def test_epsilon_schedule_matches_model_values():
+    cfg = DQNConfig()
+    for episode, value in [(0, 0.9), (1000, 0.831), (5000, 0.604), (20_000, 0.1825)]:
+        assert float(epsilon(cfg, jnp.int32(episode * 2000))) == pytest.approx(value, abs=6e-4)
+    linear = DQNConfig(eps_schedule="linear")
+    assert float(epsilon(linear, jnp.int32(22_475_000))) == pytest.approx(0.001, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"batch_size": 0}, "batch_size"),
+        ({"batch_size": 2000}, "batch_size"),
+        ({"learning_rate": -1.0}, "learning_rate"),
+        ({"discount": 1.5}, "discount"),
+        ({"eps_start": 2.0}, "eps_start"),
+        ({"optimizer": "sgd"}, "optimizer"),
+        ({"target_update_unit": "hours"}, "target_update_unit"),
+        ({"num_antennas": 2.0}, "num_antennas"),
+    ],
+)
+def test_bad_dqn_config_names_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        DQNConfig(**kwargs)
+
+
+@pytest.fixture(scope="module")
+def tiny_runs():
+    cfg = tiny(num_episodes=8, chunk_episodes=4, env_overrides={"episode_length": 50})
+    train = jax.jit(jax.vmap(make_train(cfg)))
+    keys = seed_keys(0, 3)
+    return cfg, train(keys), train(keys), train(seed_keys(1, 3))
+
+
+def test_same_seed_is_bit_identical(tiny_runs):
+    _, a, b, _ = tiny_runs
+    chex.assert_trees_all_equal(a, b)
+
+
+def test_different_seeds_give_different_inits_and_curves(tiny_runs):
+    cfg, (carry, metrics), _, _ = tiny_runs
+    init, _ = make_chunk(cfg)
+    inits = jax.vmap(init)(seed_keys(0, 3))
+    kernels = inits.params["params"]["input"]["kernel"]
+    assert not np.array_equal(kernels[0], kernels[1]) and not np.array_equal(kernels[1], kernels[2])
+    curves = np.asarray(metrics["episode_reward"][..., 0])
+    assert not np.array_equal(curves[0], curves[1]) and not np.array_equal(curves[1], curves[2])
+
+
+def test_chunked_run_equals_single_scan(tiny_runs):
+    cfg, (carry, metrics), _, _ = tiny_runs
+    init, run = make_chunk(cfg)
+    chunk = jax.jit(jax.vmap(lambda c: run(c, cfg.chunk_episodes)))
+    state = jax.vmap(init)(seed_keys(0, 3))
+    parts = []
+    for _ in range(cfg.num_episodes // cfg.chunk_episodes):
+        state, m = chunk(state)
+        parts.append(m)
+    chunked = jax.tree.map(lambda *x: jnp.concatenate(x, axis=1), *parts)
+    metrics = dict(metrics)
+    chex.assert_trees_all_equal(state, carry)  # the whole training state, bit for bit
+    # The mean-TD-loss diagnostic is a reduction that two differently compiled programs
+    # may round differently in the last bit; it does not feed back into training.
+    loss, chunked_loss = metrics.pop("loss"), chunked.pop("loss")
+    chex.assert_trees_all_equal(chunked, metrics)
+    np.testing.assert_allclose(chunked_loss, loss, rtol=1e-6)
+
+
+def test_metrics_shapes(tiny_runs):
+    cfg, (_, metrics), _, _ = tiny_runs
+    assert metrics["episode_reward"].shape == (3, 8, 1)
+    assert metrics["stream_reward"].shape == (3, 8, 1, 1)
+    assert metrics["final_uav_xy_m"].shape == (3, 8, 1, 2)
+    np.testing.assert_allclose(metrics["team_reward"], metrics["episode_reward"][..., 0], rtol=1e-5)
+    assert np.all(np.diff(np.asarray(metrics["epsilon"]), axis=1) < 0)
+
+
+def test_cli_end_to_end_and_no_silent_overwrite(tmp_path):
+    argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "4", "--episode-length", "30"]
+    argv += ["--out", str(tmp_path), "--name", "run", "--no-progress"]
+    summary = cli.main(argv)
+    run_dir = tmp_path / "run"
+    for name in ("manifest.json", "metrics.npz", "checkpoint.npz", "params.msgpack", "figure1.png"):
+        assert (run_dir / name).exists(), name
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["finished"] and manifest["episodes_done"] == 4 and manifest["num_seeds"] == 2
+    assert manifest["config"]["env"]["episode_length"] == 30
+    assert {"jax", "jaxlib", "flax", "optax", "backend", "device_kind", "git_revision"} <= set(
+        manifest["environment"]
+    )
+    assert len(summary["final_mean_reward_per_step_per_seed"]) == 2
+    before = (run_dir / "metrics.npz").read_bytes()
+    with pytest.raises(SystemExit, match="already exists"):
+        cli.main(argv)
+    assert (run_dir / "metrics.npz").read_bytes() == before
+    cli.main(argv + ["--overwrite", "--no-plot"])
+    result = evaluate(run_dir)
+    assert len(result["greedy_mean_reward_per_step_per_seed"]) == 2
+
+
+def test_sigkill_then_resume_is_bit_identical(tmp_path):
+    argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "60", "--chunk-episodes", "3"]
+    argv += ["--episode-length", "400", "--no-plot", "--out", str(tmp_path)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "train.dqn", *argv, "--name", "killed"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    manifest = tmp_path / "killed" / "manifest.json"
+    deadline = time.time() + 240
+    done = 0
+    while time.time() < deadline:
+        if manifest.exists():
+            try:
+                done = json.loads(manifest.read_text()).get("episodes_done", 0)
+            except json.JSONDecodeError:
+                done = 0
+            if done >= 6:
+                break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert 6 <= done < 60, f"the run was not killed mid-way (episodes_done={done})"
+    cli.main(["--resume", str(tmp_path / "killed"), "--no-plot", "--no-progress"])
+    cli.main([*argv, "--name", "straight", "--no-progress"])
+    killed = np.load(tmp_path / "killed" / "metrics.npz")
+    straight = np.load(tmp_path / "straight" / "metrics.npz")
+    assert set(killed.files) == set(straight.files)
+    for k in straight.files:
+        np.testing.assert_array_equal(killed[k], straight[k], err_msg=k)
+    assert (tmp_path / "killed" / "params.msgpack").read_bytes() == (
+        tmp_path / "straight" / "params.msgpack"
+    ).read_bytes()
+
+
+def test_greedy_policy_learns_the_tiny_config(tmp_path):
+    """1 drone, 1 user, 1 pilot: best achievable is the drone above the user at 0.5 W."""
+    cfg = tiny()
+    metrics = driver.run(cfg, tmp_path / "learn", num_seeds=2, progress=False)[1]
+    assert metrics["team_reward"].shape == (2, cfg.num_episodes)
+    best_per_step = 18.779542  # MODEL §7.1 R1: drone above the user at 0.5 W
+    result = evaluate(tmp_path / "learn")
+    final = np.asarray(result["greedy_final_reward_per_step_per_seed"])
+    mean = np.asarray(result["greedy_mean_reward_per_step_per_seed"])
+    assert np.all(final >= 0.9 * best_per_step), final
+    assert np.all(mean >= 0.85 * best_per_step), mean

@@ -1,0 +1,133 @@
+"""``python -m train.dqn``: train, resume, and report a run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from train import driver
+from train.config import PRESETS, preset
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m train.dqn",
+        description="Train one independent DQN per drone (paper Table II defaults).",
+    )
+    p.add_argument("--seeds", type=int, default=1, help="number of seeds (a vmap axis)")
+    p.add_argument("--seed", type=int, default=0, help="base seed; seed keys are split from it")
+    p.add_argument("--preset", default="paper", choices=sorted(PRESETS))
+    p.add_argument("--episodes", type=int, help="override num_episodes")
+    p.add_argument("--episode-length", type=int, help="override the env's episode_length")
+    p.add_argument("--chunk-episodes", type=int, help="episodes per compiled chunk/checkpoint")
+    p.add_argument("--uavs", type=int, help="drones")
+    p.add_argument("--users", type=int, help="ground users")
+    p.add_argument("--pilots", type=int, help="pilot sequences")
+    p.add_argument("--levels", type=int, help="non-zero power levels n")
+    p.add_argument("--antennas", type=float, help="antennas per drone M")
+    p.add_argument("--mu-mode", choices=["error_all", "strict"])
+    p.add_argument("--optimizer", choices=["adam", "sparse_adam"])
+    p.add_argument("--learning-rate", type=float)
+    p.add_argument("--out", type=Path, default=Path("runs"), help="parent of run directories")
+    p.add_argument("--name", help="run directory name (default: preset-seeds-time)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    p.add_argument("--resume", type=Path, help="continue the run in this directory")
+    p.add_argument("--no-plot", action="store_true", help="skip the learning-curve figure")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def config_from_args(args):
+    env_overrides = {
+        k: v
+        for k, v in {
+            "num_uavs": args.uavs,
+            "num_users": args.users,
+            "num_pilots": args.pilots,
+            "num_power_levels": args.levels,
+            "episode_length": args.episode_length,
+            "mu_mode": args.mu_mode,
+        }.items()
+        if v is not None
+    }
+    overrides = {
+        k: v
+        for k, v in {
+            "num_episodes": args.episodes,
+            "chunk_episodes": args.chunk_episodes,
+            "num_antennas": args.antennas,
+            "optimizer": args.optimizer,
+            "learning_rate": args.learning_rate,
+        }.items()
+        if v is not None
+    }
+    config = preset(args.preset, env_overrides=env_overrides, **overrides)
+    if args.chunk_episodes is None and config.num_episodes % min(
+        config.chunk_episodes, config.num_episodes
+    ):
+        # Default chunk that does not divide a user-chosen episode count: use one that does.
+        chunk = max(d for d in range(1, config.chunk_episodes + 1) if config.num_episodes % d == 0)
+        config = preset(args.preset, env_overrides=env_overrides, **overrides, chunk_episodes=chunk)
+    return config
+
+
+def summarise(run_dir: Path, metrics: dict, steps_per_episode: int) -> dict:
+    """Final 50-episode mean of the team reward per seed (cumulative and per step)."""
+    reward = metrics.get("team_reward", metrics["episode_reward"][..., 0])
+    window = min(50, reward.shape[1])
+    final = reward[:, -window:].mean(axis=1)
+    summary = {
+        "run_dir": str(run_dir),
+        "episodes": int(reward.shape[1]),
+        "final_window_episodes": window,
+        "final_mean_episode_reward_per_seed": final.tolist(),
+        "final_mean_reward_per_step_per_seed": (final / steps_per_episode).tolist(),
+    }
+    return summary
+
+
+def main(argv=None) -> dict:
+    args = build_parser().parse_args(argv)
+    t0 = time.perf_counter()
+    if args.resume is not None:
+        config, _ = driver.load_run(args.resume)
+        run_dir = args.resume
+        carry, metrics = driver.resume(run_dir, progress=not args.no_progress)
+    else:
+        try:
+            config = config_from_args(args)
+        except ValueError as err:
+            sys.exit(f"error: {err}")
+        name = args.name or f"{args.preset}-s{args.seeds}-{time.strftime('%Y%m%d-%H%M%S')}"
+        run_dir = args.out / name
+        try:
+            carry, metrics = driver.run(
+                config, run_dir, args.seeds, args.seed, args.overwrite, not args.no_progress
+            )
+        except FileExistsError as err:
+            sys.exit(f"error: {err}")
+    summary = summarise(run_dir, metrics, config.steps_per_episode)
+    summary["wall_s"] = time.perf_counter() - t0
+    if not args.no_plot:
+        try:
+            from figures.figure1 import plot_run
+
+            summary["figure"] = str(plot_run(run_dir))
+        except ImportError as err:  # matplotlib is the [figures] extra
+            summary["figure"] = f"skipped: {err}"
+    for seed, value in enumerate(summary["final_mean_reward_per_step_per_seed"]):
+        print(
+            f"seed {seed}: final {summary['final_window_episodes']}-episode mean "
+            f"{value:.4f} per step ({value * config.steps_per_episode:.1f} per episode)"
+        )
+    print(json.dumps(summary, default=lambda x: np.asarray(x).tolist()))
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,178 @@
+"""DQN hyperparameters (paper Table II defaults), presets and their validation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jaxuav
+
+EPS_SCHEDULES = ("exponential", "linear")
+TARGET_UPDATE_UNITS = ("episodes", "steps")
+OPTIMIZERS = ("adam", "sparse_adam")
+
+
+def _require(cond: bool, field: str, value, allowed: str) -> None:
+    if not cond:
+        raise ValueError(f"{field}={value!r} is out of range: allowed {allowed}")
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+    """One training run. Defaults are the paper's (seed Table II, MODEL.md §5).
+
+    Attributes:
+      env: the static environment configuration (2 drones, 2 users, 2 pilots, n = 3).
+      num_antennas: M for every drone (100, A27).
+      users_seed: seed of the user drop on the lattice (users are fixed for a run).
+      num_episodes: episodes per seed (50 000).
+      hidden_size: units of the single ReLU hidden layer (500).
+      buffer_size: replay memory per agent (1000).
+      batch_size: minibatch (10); learning starts once the memory holds a batch.
+      learning_rate: Adam step size (1e-4).
+      discount: γ (0.99); the target bootstraps through time-limit truncation.
+      eps_start, eps_end, eps_decay: ε_n = end + (start - end) exp(-decay · n) over
+        global steps n (eq. (2)); ``eps_schedule="linear"`` uses
+        max(end, start - decay · n) instead.
+      target_update_every: hard copy of the online to the target network every this
+        many ``target_update_unit`` (60 episodes).
+      optimizer: ``"adam"`` (dense, the paper's) or ``"sparse_adam"`` (opt-in, a
+        different algorithm: only the first-layer rows in the minibatch are updated,
+        like PyTorch's SparseAdam).
+      chunk_episodes: episodes per compiled chunk; a checkpoint follows every chunk.
+    """
+
+    env: jaxuav.EnvConfig = jaxuav.EnvConfig()
+    num_antennas: float = 100.0
+    users_seed: int = 0
+    num_episodes: int = 50_000
+    hidden_size: int = 500
+    buffer_size: int = 1000
+    batch_size: int = 10
+    learning_rate: float = 1e-4
+    discount: float = 0.99
+    eps_start: float = 0.9
+    eps_end: float = 0.001
+    eps_decay: float = 4e-8
+    eps_schedule: str = "exponential"
+    target_update_every: int = 60
+    target_update_unit: str = "episodes"
+    optimizer: str = "adam"
+    chunk_episodes: int = 100
+
+    def __post_init__(self):
+        if isinstance(self.env, dict):
+            object.__setattr__(self, "env", jaxuav.EnvConfig(**self.env))
+        for name in ("num_episodes", "hidden_size", "buffer_size", "batch_size", "chunk_episodes"):
+            v = getattr(self, name)
+            _require(isinstance(v, int) and v >= 1, name, v, "an integer >= 1")
+        _require(
+            self.batch_size <= self.buffer_size,
+            "batch_size",
+            self.batch_size,
+            f"<= buffer_size={self.buffer_size}",
+        )
+        _require(
+            isinstance(self.target_update_every, int) and self.target_update_every >= 1,
+            "target_update_every",
+            self.target_update_every,
+            "an integer >= 1",
+        )
+        _require(
+            math.isfinite(self.learning_rate) and self.learning_rate > 0,
+            "learning_rate",
+            self.learning_rate,
+            "a float > 0",
+        )
+        _require(0 <= self.discount <= 1, "discount", self.discount, "[0, 1]")
+        _require(0 <= self.eps_end <= 1, "eps_end", self.eps_end, "[0, 1]")
+        _require(
+            self.eps_end <= self.eps_start <= 1,
+            "eps_start",
+            self.eps_start,
+            f"[eps_end={self.eps_end}, 1]",
+        )
+        _require(self.eps_decay >= 0, "eps_decay", self.eps_decay, ">= 0")
+        _require(
+            self.eps_schedule in EPS_SCHEDULES, "eps_schedule", self.eps_schedule, EPS_SCHEDULES
+        )
+        _require(
+            self.target_update_unit in TARGET_UPDATE_UNITS,
+            "target_update_unit",
+            self.target_update_unit,
+            str(TARGET_UPDATE_UNITS),
+        )
+        _require(self.optimizer in OPTIMIZERS, "optimizer", self.optimizer, str(OPTIMIZERS))
+        _require(self.users_seed >= 0, "users_seed", self.users_seed, ">= 0")
+        _require(
+            self.num_antennas == int(self.num_antennas) and self.num_antennas > self.env.num_pilots,
+            "num_antennas",
+            self.num_antennas,
+            f"an integer > num_pilots={self.env.num_pilots}",
+        )
+
+    @property
+    def steps_per_episode(self) -> int:
+        return self.env.episode_length
+
+    @property
+    def total_steps(self) -> int:
+        return self.num_episodes * self.env.episode_length
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DQNConfig:
+        d = dict(d)
+        d["env"] = jaxuav.EnvConfig(**d["env"])
+        return cls(**d)
+
+
+def _quick() -> DQNConfig:
+    # Same network, memory and batch as the paper; an episode of 200 steps, ε decayed
+    # over the first half of 150 episodes, a faster learning rate and target sync.
+    episodes, length = 150, 200
+    return DQNConfig(
+        env=jaxuav.EnvConfig(episode_length=length),
+        num_episodes=episodes,
+        learning_rate=1e-3,
+        eps_decay=5.0 / (0.5 * episodes * length),
+        target_update_every=5,
+        chunk_episodes=25,
+    )
+
+
+def _tiny() -> DQNConfig:
+    # 1 drone, 1 user, 1 pilot, 3x3 lattice: small enough to learn in seconds.
+    episodes, length = 60, 100
+    return DQNConfig(
+        env=jaxuav.EnvConfig(
+            num_uavs=1, num_users=1, num_pilots=1, lattice_spacing_m=250.0, episode_length=length
+        ),
+        num_episodes=episodes,
+        hidden_size=64,
+        learning_rate=3e-3,
+        eps_decay=5.0 / (0.5 * episodes * length),
+        target_update_every=2,
+        chunk_episodes=20,
+    )
+
+
+PRESETS = {
+    "paper": DQNConfig,  # Figure 1: 2 drones, 2 users, 2 pilots, M = 100, n = 3, Table II
+    "quick": _quick,
+    "tiny": _tiny,
+}
+
+
+def preset(name: str, **overrides) -> DQNConfig:
+    """A named configuration with field overrides (``env`` overrides go in ``env_overrides``)."""
+    if name not in PRESETS:
+        raise ValueError(f"preset={name!r} is not known: allowed {sorted(PRESETS)}")
+    cfg = PRESETS[name]()
+    env_overrides = overrides.pop("env_overrides", {}) or {}
+    if env_overrides:
+        overrides["env"] = dataclasses.replace(cfg.env, **env_overrides)
+    return dataclasses.replace(cfg, **overrides)

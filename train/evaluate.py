@@ -1,0 +1,84 @@
+"""``python -m train.evaluate runs/<run>``: greedy rollouts of a run's saved policies.
+
+Loads ``params.msgpack`` (or, for an unfinished run, the last checkpoint) and
+plays ``--episodes`` episodes per seed with ε = 0, printing JSON with the mean
+team reward per step per seed and the final drone positions and power levels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from train import driver, io
+from train.dqn import make_env, make_network, seed_keys
+
+
+def greedy_rollout(config, env, env_params, params, key, num_episodes: int = 1):
+    """One seed's greedy play: per-step team reward ``[episodes * length]`` and final info."""
+    network = make_network(config, env)
+    obs, state = env.reset(key, env_params)
+
+    def body(carry, key_t):
+        obs, state = carry
+        q = jax.vmap(network.apply)(params, obs)
+        action = jnp.argmax(q, axis=-1).astype(jnp.int32)
+        obs, state, reward, _, _, info = env.step(key_t, state, action, env_params)
+        return (obs, state), (info["team_reward"], info["uav_xy_m"], info["power_w"])
+
+    steps = num_episodes * config.steps_per_episode
+    _, (team, xy, power) = jax.lax.scan(body, (obs, state), jax.random.split(key, steps))
+    return team, xy[-1], power[-1]
+
+
+def load_params(run_dir: Path):
+    config, manifest = driver.load_run(run_dir)
+    init_seeds, _ = driver.compiled_chunk(config)
+    template = jax.eval_shape(init_seeds, seed_keys(manifest["base_seed"], manifest["num_seeds"]))
+    if (run_dir / "params.msgpack").exists():
+        params_template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), template.params)
+        params = flax.serialization.from_bytes(
+            params_template, (run_dir / "params.msgpack").read_bytes()
+        )
+    else:
+        params = io.arrays_to_tree(template, io.load_npz(run_dir / "checkpoint.npz")).params
+    return config, manifest, params
+
+
+def evaluate(run_dir: Path, num_episodes: int = 1) -> dict:
+    run_dir = Path(run_dir)
+    config, manifest, params = load_params(run_dir)
+    keys = jax.random.split(jax.random.key(12345), manifest["num_seeds"])
+    env, env_params = make_env(config)
+    rollout = jax.jit(
+        jax.vmap(lambda p, k: greedy_rollout(config, env, env_params, p, k, num_episodes))
+    )
+    team, xy, power = rollout(params, keys)
+    return {
+        "run_dir": str(run_dir),
+        "episodes": num_episodes,
+        "greedy_mean_reward_per_step_per_seed": np.asarray(team.mean(axis=1)).tolist(),
+        "greedy_final_reward_per_step_per_seed": np.asarray(team[:, -1]).tolist(),
+        "final_uav_xy_m": np.asarray(xy).tolist(),
+        "final_power_w": np.asarray(power).tolist(),
+    }
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--episodes", type=int, default=1)
+    args = p.parse_args(argv)
+    result = evaluate(args.run_dir, args.episodes)
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()

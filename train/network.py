@@ -1,0 +1,50 @@
+"""The paper's Q-network: one hidden layer of ReLU units over a one-hot (or feature) state."""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+class OneHotDense(nn.Module):
+    """``Dense(one_hot(index))`` computed as a row gather ``kernel[index] + bias``.
+
+    Same parameters (names, shapes, initialisers) as ``nn.Dense(features)`` on a
+    ``num_inputs``-wide one-hot input, hence the same function; the gather reads
+    one row instead of multiplying a mostly-zero vector by the whole matrix.
+    """
+
+    num_inputs: int
+    features: int
+
+    @nn.compact
+    def __call__(self, index: jax.Array) -> jax.Array:
+        kernel = self.param(
+            "kernel", nn.initializers.lecun_normal(), (self.num_inputs, self.features)
+        )
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        return jnp.take(kernel, index, axis=0) + bias
+
+
+class QNetwork(nn.Module):
+    """``state -> hidden (ReLU) -> Q-value per action``.
+
+    Attributes:
+      num_actions: outputs.
+      hidden_size: hidden units (500 in the paper).
+      num_states: size of the one-hot state for integer observations, or ``None``
+        for float feature vectors (then the first layer is a plain ``Dense``).
+    """
+
+    num_actions: int
+    hidden_size: int = 500
+    num_states: int | None = None
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        if self.num_states is not None:
+            hidden = OneHotDense(self.num_states, self.hidden_size, name="input")(obs)
+        else:
+            hidden = nn.Dense(self.hidden_size, name="input")(obs)
+        return nn.Dense(self.num_actions, name="output")(nn.relu(hidden))

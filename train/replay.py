@@ -1,0 +1,73 @@
+"""A pure FIFO replay memory, one ring per agent, as a pytree.
+
+Transitions are stored explicitly as ``(obs, action, reward, next_obs,
+terminated)`` with ``next_obs = info["final_observation"]``, so a time-limit
+truncation keeps its real successor state (a (t, t+1) pairing would mix two
+episodes there). Every agent adds one transition per environment step, so one
+write position and one fill count serve all agents.
+
+Memory: ``agents x capacity x (2 obs + action + reward + flag)``; the paper's
+1000 transitions of int32 indices are 20 kB per agent.
+"""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Transition:
+    """One step of every agent: leaves have a leading ``[num_agents]`` axis."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+
+
+@struct.dataclass
+class ReplayState:
+    """``data`` leaves are ``[num_agents, capacity, ...]``; ``position`` is the next slot."""
+
+    data: Transition
+    position: jax.Array  # [] int32
+    size: jax.Array  # [] int32, number of valid slots (<= capacity)
+
+
+def init(example: Transition, capacity: int) -> ReplayState:
+    """Empty memory shaped after one ``example`` transition (leaves ``[num_agents, ...]``)."""
+    if capacity < 1:
+        raise ValueError(f"capacity={capacity} is out of range: allowed >= 1")
+    data = jax.tree.map(lambda x: jnp.zeros((x.shape[0], capacity) + x.shape[1:], x.dtype), example)
+    return ReplayState(data=data, position=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+
+
+def add(state: ReplayState, transition: Transition) -> ReplayState:
+    """Write one transition per agent at ``position``, overwriting the oldest when full."""
+    chex.assert_trees_all_equal_dtypes(transition, jax.tree.map(lambda x: x[:, 0], state.data))
+    capacity = state.data.reward.shape[1]
+    data = jax.tree.map(lambda buf, x: buf.at[:, state.position].set(x), state.data, transition)
+    return ReplayState(
+        data=data,
+        position=(state.position + 1) % capacity,
+        size=jnp.minimum(state.size + 1, capacity),
+    )
+
+
+def can_sample(state: ReplayState, batch_size: int) -> jax.Array:
+    """True once the memory holds at least ``batch_size`` transitions."""
+    return state.size >= batch_size
+
+
+def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
+    """Uniform minibatch with replacement per agent: leaves ``[num_agents, batch_size, ...]``.
+
+    Indices are drawn from the valid slots only, independently for each agent.
+    """
+    num_agents = state.data.reward.shape[0]
+    idx = jax.random.randint(key, (num_agents, batch_size), 0, jnp.maximum(state.size, 1))
+    return jax.tree.map(lambda buf: jax.vmap(lambda b, i: b[i])(buf, idx), state.data)
