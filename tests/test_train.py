@@ -229,3 +229,37 @@ def test_greedy_policy_learns_the_tiny_config(tmp_path):
     mean = np.asarray(result["greedy_mean_reward_per_step_per_seed"])
     assert np.all(final >= 0.9 * best_per_step), final
     assert np.all(mean >= 0.85 * best_per_step), mean
+
+
+def test_sparse_adam_updates_only_the_batch_rows():
+    from train.sparse_adam import sparse_adam
+
+    params = {"params": {"input": {"kernel": jnp.ones((6, 3)), "bias": jnp.zeros(3)}}}
+    grads = {
+        "params": {
+            "input": {
+                "kernel": jnp.zeros((6, 3)).at[1].set(2.0).at[4].set(-1.0),
+                "bias": jnp.ones(3),
+            }
+        }
+    }
+    opt = sparse_adam(0.1)
+    updates, state = opt.update(grads, opt.init(params), params, jnp.array([1, 4, 1]))
+    kernel_update = np.asarray(updates["params"]["input"]["kernel"])
+    assert np.all(kernel_update[[0, 2, 3, 5]] == 0)
+    np.testing.assert_allclose(kernel_update[1], -0.1, rtol=1e-4)  # Adam's first step: -lr·sign
+    np.testing.assert_allclose(kernel_update[4], 0.1, rtol=1e-4)
+    np.testing.assert_allclose(updates["params"]["input"]["bias"], -0.1, rtol=1e-4)
+    assert int(state.count) == 1
+
+
+def test_sparse_adam_trains_end_to_end():
+    cfg = tiny(
+        num_episodes=4,
+        chunk_episodes=4,
+        optimizer="sparse_adam",
+        env_overrides={"episode_length": 30},
+    )
+    carry, metrics = jax.jit(jax.vmap(make_train(cfg)))(seed_keys(0, 2))
+    chex.assert_tree_all_finite(metrics)
+    assert np.all(np.asarray(metrics["loss"])[:, 1:] > 0)

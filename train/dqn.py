@@ -99,7 +99,7 @@ def td_loss(network: QNetwork, discount: float):
 
 
 def make_chunk(
-    config: DQNConfig, env=None, env_params=None
+    config: DQNConfig, env=None, env_params=None, network=None
 ) -> tuple[Callable[[jax.Array], Carry], Callable[[Carry, int], tuple[Carry, dict]]]:
     """``(init(key) -> carry, run(carry, num_episodes) -> (carry, metrics))`` for one seed.
 
@@ -107,11 +107,13 @@ def make_chunk(
     ``episode_reward [A]`` (each agent's summed reward), ``team_reward`` and
     ``stream_reward [G, W]`` (if the env reports them), ``epsilon`` (at the
     episode's end), ``loss [A]`` (mean over the episode's updates) and
-    ``final_uav_xy_m [A, 2]`` (when the env reports ``uav_xy_m``).
+    ``final_uav_xy_m [A, 2]`` (when the env reports ``uav_xy_m``). ``network``
+    replaces the paper's Q-network (any flax module mapping one observation to
+    ``[num_actions]``; the benchmark passes a dense one-hot reference).
     """
     if env is None:
         env, env_params = make_env(config)
-    network = make_network(config, env)
+    network = network or make_network(config, env)
     optimizer = make_optimizer(config)
     loss_fn = td_loss(network, config.discount)
     num_agents, num_actions = env.num_agents, env.num_actions

@@ -1,0 +1,125 @@
+"""Environment + training steps per second of the DQN, against a PureJaxRL-style reference.
+
+Each variant runs in its own subprocess (so that peak memory is its own) and
+prints JSON; the parent prints one JSON report with the ratios to the
+reference measured in the same run:
+
+* ``reference``: the same algorithm written the straightforward way: a dense
+  ``one_hot(state) @ W1`` input layer and ``optax.adam``;
+* ``ours``: the row-gather input layer (the same function) with dense Adam;
+* ``ours_sparse``: the opt-in ``sparse_adam`` (a different algorithm).
+
+    python bench/train_throughput.py                     # paper config, 1 and 8 seeds
+    PJRT_NPROC=1 python bench/train_throughput.py        # one thread per process
+
+Steps/s = seeds x environment steps / best wall time of one compiled chunk
+(``--episode-length`` steps; per-step cost does not depend on it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+VARIANTS = ("reference", "ours", "ours_sparse")
+
+
+def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> dict:
+    import flax.linen as nn
+    import jax
+
+    from train.config import preset
+    from train.dqn import make_chunk, seed_keys
+
+    class DenseOneHotQNetwork(nn.Module):
+        num_states: int
+        num_actions: int
+        hidden_size: int = 500
+
+        @nn.compact
+        def __call__(self, obs):
+            x = jax.nn.one_hot(obs, self.num_states)
+            x = nn.relu(nn.Dense(self.hidden_size)(x))
+            return nn.Dense(self.num_actions)(x)
+
+    cfg = preset(
+        "paper",
+        num_episodes=1,
+        chunk_episodes=1,
+        optimizer="sparse_adam" if variant == "ours_sparse" else "adam",
+        env_overrides={"episode_length": episode_length},
+    )
+    network = None
+    if variant == "reference":
+        network = DenseOneHotQNetwork(cfg.env.num_states, cfg.env.num_actions, cfg.hidden_size)
+    init, run = make_chunk(cfg, network=network)
+    init_seeds = jax.jit(jax.vmap(init))
+    chunk = jax.jit(jax.vmap(lambda c: run(c, 1)))
+    carry = init_seeds(seed_keys(0, seeds))
+    t0 = time.perf_counter()
+    compiled = chunk.lower(carry).compile()
+    compile_s = time.perf_counter() - t0
+    carry, _ = compiled(carry)  # warm-up, and past the first steps without a full batch
+    jax.block_until_ready(carry)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        carry, metrics = compiled(carry)
+        jax.block_until_ready(metrics)
+        best = min(best, time.perf_counter() - t0)
+    return {
+        "variant": variant,
+        "seeds": seeds,
+        "steps_per_s": seeds * episode_length / best,
+        "us_per_step_per_seed": best / (seeds * episode_length) * 1e6,
+        "compile_s": compile_s,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 8])
+    p.add_argument("--episode-length", type=int, default=200)
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    p.add_argument("--child", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.child:
+        print(json.dumps(run_variant(args.child, args.seeds[0], args.episode_length, args.repeats)))
+        return {}
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+    rows = []
+    for seeds in args.seeds:
+        for variant in args.variants:
+            cmd = [sys.executable, __file__, "--child", variant, "--seeds", str(seeds)]
+            cmd += ["--episode-length", str(args.episode_length), "--repeats", str(args.repeats)]
+            out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
+            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    for row in rows:
+        ref = next(r for r in rows if r["seeds"] == row["seeds"] and r["variant"] == "reference")
+        row["ratio_vs_reference"] = row["steps_per_s"] / ref["steps_per_s"]
+    import jax
+
+    report = {
+        "benchmark": "train_throughput",
+        "config": "paper preset (2 drones, 2 users, 2 pilots, M=100, n=3), Table II",
+        "episode_length": args.episode_length,
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+        "PJRT_NPROC": os.environ.get("PJRT_NPROC"),
+        "results": rows,
+    }
+    print(json.dumps(report, indent=2))
+    return report
+
+
+if __name__ == "__main__":
+    main()
