@@ -35,13 +35,14 @@ POWER_ACTION_SCOPES = ("all", "own_users")
 START_MODES = ("corners", "random")
 
 
-def _require(cond: bool, field: str, value, allowed: str) -> None:
+def require(cond: bool, field: str, value, allowed: str) -> None:
+    """Raise ``ValueError`` naming ``field``, ``value`` and the allowed range unless ``cond``."""
     if not cond:
         raise ValueError(f"{field}={value!r} is out of range: allowed {allowed}")
 
 
-def _require_choice(field: str, value, choices: Sequence[str]) -> None:
-    _require(value in choices, field, value, "one of " + ", ".join(repr(c) for c in choices))
+def require_choice(field: str, value, choices: Sequence[str]) -> None:
+    require(value in choices, field, value, "one of " + ", ".join(repr(c) for c in choices))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,35 +89,35 @@ class EnvConfig:
     def __post_init__(self):
         for name in ("num_uavs", "num_users", "num_pilots", "episode_length"):
             value = getattr(self, name)
-            _require(_is_int(value) and value >= 1, name, value, "an integer >= 1")
+            require(_is_int(value) and value >= 1, name, value, "an integer >= 1")
         n = self.num_power_levels
-        _require(_is_int(n) and n >= 2, "num_power_levels", n, "an integer >= 2")
-        _require(
+        require(_is_int(n) and n >= 2, "num_power_levels", n, "an integer >= 2")
+        require(
             math.isfinite(self.area_m) and self.area_m > 0, "area_m", self.area_m, "a float > 0"
         )
         spacing = self.lattice_spacing_m
-        _require(
+        require(
             math.isfinite(spacing) and 0 < spacing <= self.area_m,
             "lattice_spacing_m",
             spacing,
             f"(0, area_m={self.area_m}]",
         )
         ratio = self.area_m / spacing
-        _require(
+        require(
             abs(ratio - round(ratio)) < 1e-9,
             "lattice_spacing_m",
             spacing,
             f"a divisor of area_m={self.area_m} (area_m / spacing = {ratio:g} is not whole)",
         )
-        _require_choice("mu_mode", self.mu_mode, MU_MODES)
-        _require_choice("beta_convention", self.beta_convention, BETA_CONVENTIONS)
-        _require_choice("pilot_power", self.pilot_power, PILOT_POWER_MODES)
-        _require_choice("reward_mode", self.reward_mode, REWARD_MODES)
-        _require_choice("obs_mode", self.obs_mode, OBS_MODES)
-        _require_choice("power_action_scope", self.power_action_scope, POWER_ACTION_SCOPES)
-        _require_choice("start", self.start, START_MODES)
+        require_choice("mu_mode", self.mu_mode, MU_MODES)
+        require_choice("beta_convention", self.beta_convention, BETA_CONVENTIONS)
+        require_choice("pilot_power", self.pilot_power, PILOT_POWER_MODES)
+        require_choice("reward_mode", self.reward_mode, REWARD_MODES)
+        require_choice("obs_mode", self.obs_mode, OBS_MODES)
+        require_choice("power_action_scope", self.power_action_scope, POWER_ACTION_SCOPES)
+        require_choice("start", self.start, START_MODES)
         if self.start == "random":
-            _require(
+            require(
                 self.num_uavs <= self.num_cells,
                 "num_uavs",
                 self.num_uavs,
@@ -254,13 +255,11 @@ def make_params(cfg: EnvConfig, user_xy_m, uav_start_xy_m=None, **physical) -> E
     if uav_start_xy_m is None:
         uav_start_xy_m = corner_starts(cfg)
     dtype = float_dtype()
+    defaults = {f.name: f.default for f in dataclasses.fields(EnvParams) if f.name in SCALAR_FIELDS}
     params = EnvParams(
         user_xy_m=jnp.asarray(user_xy_m, dtype),
         uav_start_xy_m=jnp.asarray(uav_start_xy_m, dtype),
-        **{k: jnp.asarray(v, dtype) for k, v in physical.items()},
-    )
-    params = params.replace(
-        **{k: jnp.asarray(getattr(params, k), dtype) for k in SCALAR_FIELDS if k not in physical}
+        **{k: jnp.asarray(physical.get(k, v), dtype) for k, v in defaults.items()},
     )
     validate_params(params, cfg)
     return params
@@ -280,7 +279,7 @@ def validate_params(params: EnvParams, cfg: EnvConfig) -> None:
       ValueError: naming the field, the offending value and the allowed range.
     """
     users = np.asarray(params.user_xy_m)
-    _require(
+    require(
         users.shape[-2:] == (cfg.num_users, 2),
         "user_xy_m.shape",
         users.shape,
@@ -288,7 +287,7 @@ def validate_params(params: EnvParams, cfg: EnvConfig) -> None:
     )
     _check_inside("user_xy_m", users, cfg.area_m)
     starts = np.asarray(params.uav_start_xy_m)
-    _require(
+    require(
         starts.shape[-2:] == (cfg.num_uavs, 2),
         "uav_start_xy_m.shape",
         starts.shape,
@@ -296,7 +295,7 @@ def validate_params(params: EnvParams, cfg: EnvConfig) -> None:
     )
     _check_inside("uav_start_xy_m", starts, cfg.area_m)
     on_lattice = np.abs(starts / cfg.lattice_spacing_m - np.round(starts / cfg.lattice_spacing_m))
-    _require(
+    require(
         bool(np.all(on_lattice < 1e-6)),
         "uav_start_xy_m",
         starts.tolist(),
@@ -304,32 +303,32 @@ def validate_params(params: EnvParams, cfg: EnvConfig) -> None:
     )
     values = {k: np.asarray(getattr(params, k), np.float64) for k in SCALAR_FIELDS}
     for name, v in values.items():
-        _require(bool(np.all(np.isfinite(v))), name, v.tolist(), "finite numbers")
+        require(bool(np.all(np.isfinite(v))), name, v.tolist(), "finite numbers")
     positive = ("height_m", "noise_w", "path_loss_exponent", "gain_constant")
     for name in positive:
         v = values[name]
-        _require(bool(np.all(v > 0)), name, v.tolist(), "> 0")
+        require(bool(np.all(v > 0)), name, v.tolist(), "> 0")
     tau = values["pilot_length"]
-    _require(
+    require(
         bool(np.all((tau == np.round(tau)) & (tau >= cfg.num_pilots))),
         "pilot_length",
         tau.tolist(),
         f"an integer >= num_pilots={cfg.num_pilots} (orthogonal pilots need |W| <= tau)",
     )
     m = values["num_antennas"]
-    _require(
+    require(
         bool(np.all((m == np.round(m)) & (m > cfg.num_pilots))),
         "num_antennas",
         m.tolist(),
         f"an integer > num_pilots={cfg.num_pilots} (ZF needs M > K_a)",
     )
     p_min, p_max = values["p_min_w"], values["p_max_w"]
-    _require(bool(np.all(p_min > 0)), "p_min_w", p_min.tolist(), "> 0")
-    _require(bool(np.all(p_min < p_max)), "p_max_w", p_max.tolist(), f"> p_min_w={p_min.tolist()}")
+    require(bool(np.all(p_min > 0)), "p_min_w", p_min.tolist(), "> 0")
+    require(bool(np.all(p_min < p_max)), "p_max_w", p_max.tolist(), f"> p_min_w={p_min.tolist()}")
 
 
 def _check_inside(field: str, xy: np.ndarray, area_m: float) -> None:
-    _require(
+    require(
         bool(np.all(np.isfinite(xy) & (xy >= 0) & (xy <= area_m))),
         field,
         xy.tolist(),

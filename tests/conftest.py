@@ -1,7 +1,5 @@
 """Shared fixtures: float32/float64 switching and the MODEL.md §7 reference geometry."""
 
-import contextlib
-
 import jax
 import matplotlib
 import pytest
@@ -13,9 +11,9 @@ def x64(enabled: bool):
     """Context manager enabling float64 for the duration of a test."""
     if hasattr(jax, "enable_x64"):
         return jax.enable_x64(enabled)
-    from jax.experimental import disable_x64, enable_x64  # older jax
+    from jax.experimental import disable_x64, enable_x64  # jax before the top-level alias
 
-    return enable_x64() if enabled else (disable_x64() if False else contextlib.nullcontext())
+    return enable_x64() if enabled else disable_x64()
 
 
 @pytest.fixture(params=["float32", "float64"])

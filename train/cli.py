@@ -42,38 +42,35 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _given(**flags):
+    """The flags the user actually passed (argparse leaves the others at None)."""
+    return {k: v for k, v in flags.items() if v is not None}
+
+
 def config_from_args(args):
-    env_overrides = {
-        k: v
-        for k, v in {
-            "num_uavs": args.uavs,
-            "num_users": args.users,
-            "num_pilots": args.pilots,
-            "num_power_levels": args.levels,
-            "episode_length": args.episode_length,
-            "mu_mode": args.mu_mode,
-        }.items()
-        if v is not None
-    }
-    overrides = {
-        k: v
-        for k, v in {
-            "num_episodes": args.episodes,
-            "chunk_episodes": args.chunk_episodes,
-            "num_antennas": args.antennas,
-            "optimizer": args.optimizer,
-            "learning_rate": args.learning_rate,
-        }.items()
-        if v is not None
-    }
-    config = preset(args.preset, env_overrides=env_overrides, **overrides)
-    if args.chunk_episodes is None and config.num_episodes % min(
-        config.chunk_episodes, config.num_episodes
-    ):
-        # Default chunk that does not divide a user-chosen episode count: use one that does.
-        chunk = max(d for d in range(1, config.chunk_episodes + 1) if config.num_episodes % d == 0)
-        config = preset(args.preset, env_overrides=env_overrides, **overrides, chunk_episodes=chunk)
-    return config
+    env_overrides = _given(
+        num_uavs=args.uavs,
+        num_users=args.users,
+        num_pilots=args.pilots,
+        num_power_levels=args.levels,
+        episode_length=args.episode_length,
+        mu_mode=args.mu_mode,
+    )
+    overrides = _given(
+        num_episodes=args.episodes,
+        chunk_episodes=args.chunk_episodes,
+        num_antennas=args.antennas,
+        optimizer=args.optimizer,
+        learning_rate=args.learning_rate,
+    )
+    if args.chunk_episodes is None and args.episodes is not None:
+        # The preset's chunk may not divide a user-chosen episode count: use the largest
+        # divisor no bigger than it, so one compiled chunk still serves the whole run.
+        default_chunk = PRESETS[args.preset]().chunk_episodes
+        overrides["chunk_episodes"] = max(
+            d for d in range(1, min(default_chunk, args.episodes) + 1) if args.episodes % d == 0
+        )
+    return preset(args.preset, env_overrides=env_overrides, **overrides)
 
 
 def summarise(run_dir: Path, metrics: dict, steps_per_episode: int) -> dict:

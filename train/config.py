@@ -7,15 +7,11 @@ import math
 from typing import Any
 
 import jaxuav
+from jaxuav.config import require, require_choice
 
 EPS_SCHEDULES = ("exponential", "linear")
 TARGET_UPDATE_UNITS = ("episodes", "steps")
 OPTIMIZERS = ("adam", "sparse_adam")
-
-
-def _require(cond: bool, field: str, value, allowed: str) -> None:
-    if not cond:
-        raise ValueError(f"{field}={value!r} is out of range: allowed {allowed}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,46 +62,39 @@ class DQNConfig:
             object.__setattr__(self, "env", jaxuav.EnvConfig(**self.env))
         for name in ("num_episodes", "hidden_size", "buffer_size", "batch_size", "chunk_episodes"):
             v = getattr(self, name)
-            _require(isinstance(v, int) and v >= 1, name, v, "an integer >= 1")
-        _require(
+            require(isinstance(v, int) and v >= 1, name, v, "an integer >= 1")
+        require(
             self.batch_size <= self.buffer_size,
             "batch_size",
             self.batch_size,
             f"<= buffer_size={self.buffer_size}",
         )
-        _require(
+        require(
             isinstance(self.target_update_every, int) and self.target_update_every >= 1,
             "target_update_every",
             self.target_update_every,
             "an integer >= 1",
         )
-        _require(
+        require(
             math.isfinite(self.learning_rate) and self.learning_rate > 0,
             "learning_rate",
             self.learning_rate,
             "a float > 0",
         )
-        _require(0 <= self.discount <= 1, "discount", self.discount, "[0, 1]")
-        _require(0 <= self.eps_end <= 1, "eps_end", self.eps_end, "[0, 1]")
-        _require(
+        require(0 <= self.discount <= 1, "discount", self.discount, "[0, 1]")
+        require(0 <= self.eps_end <= 1, "eps_end", self.eps_end, "[0, 1]")
+        require(
             self.eps_end <= self.eps_start <= 1,
             "eps_start",
             self.eps_start,
             f"[eps_end={self.eps_end}, 1]",
         )
-        _require(self.eps_decay >= 0, "eps_decay", self.eps_decay, ">= 0")
-        _require(
-            self.eps_schedule in EPS_SCHEDULES, "eps_schedule", self.eps_schedule, EPS_SCHEDULES
-        )
-        _require(
-            self.target_update_unit in TARGET_UPDATE_UNITS,
-            "target_update_unit",
-            self.target_update_unit,
-            str(TARGET_UPDATE_UNITS),
-        )
-        _require(self.optimizer in OPTIMIZERS, "optimizer", self.optimizer, str(OPTIMIZERS))
-        _require(self.users_seed >= 0, "users_seed", self.users_seed, ">= 0")
-        _require(
+        require(self.eps_decay >= 0, "eps_decay", self.eps_decay, ">= 0")
+        require_choice("eps_schedule", self.eps_schedule, EPS_SCHEDULES)
+        require_choice("target_update_unit", self.target_update_unit, TARGET_UPDATE_UNITS)
+        require_choice("optimizer", self.optimizer, OPTIMIZERS)
+        require(self.users_seed >= 0, "users_seed", self.users_seed, ">= 0")
+        require(
             self.num_antennas == int(self.num_antennas) and self.num_antennas > self.env.num_pilots,
             "num_antennas",
             self.num_antennas,

@@ -22,7 +22,6 @@ final observation, so time-limit truncation bootstraps (MODEL.md §5).
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -259,11 +258,6 @@ def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Ar
 def seed_keys(base_seed: int, num_seeds: int) -> jax.Array:
     """Independent per-seed keys ``[num_seeds]`` from one base seed."""
     return jax.random.split(jax.random.key(base_seed), num_seeds)
-
-
-def replace(config: DQNConfig, **changes) -> DQNConfig:
-    """``dataclasses.replace`` re-exported for convenience in scripts."""
-    return dataclasses.replace(config, **changes)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ result is bit-identical to an uninterrupted run (tested with SIGKILL).
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -124,7 +125,7 @@ def run(
 
 
 def load_run(run_dir: Path) -> tuple[DQNConfig, dict]:
-    manifest = io.json.loads((Path(run_dir) / "manifest.json").read_text())
+    manifest = json.loads((Path(run_dir) / "manifest.json").read_text())
     return DQNConfig.from_dict(manifest["config"]), manifest
 
 
