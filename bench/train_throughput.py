@@ -7,7 +7,11 @@ reference measured in the same run:
 * ``reference``: the same algorithm written the straightforward way: a dense
   ``one_hot(state) @ W1`` input layer and ``optax.adam``;
 * ``ours``: the row-gather input layer (the same function) with dense Adam;
-* ``ours_sparse``: the opt-in ``sparse_adam`` (a different algorithm).
+* ``ours_sparse``: the opt-in ``sparse_adam`` (a different algorithm);
+* ``adam_floor``: no environment and no network, only one fused dense Adam pass
+  (read and write weights and both moments) over the same number of parameters
+  (seeds x agents x (1936 x 500 + head)). Dense Adam touches every weight every
+  step, so this is an upper bound on any dense-Adam variant's steps/s here.
 
     python bench/train_throughput.py                     # paper config, 1 and 8 seeds
     PJRT_NPROC=1 python bench/train_throughput.py        # one thread per process
@@ -27,12 +31,13 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS = ("reference", "ours", "ours_sparse")
+VARIANTS = ("reference", "ours", "ours_sparse", "adam_floor")
 
 
 def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> dict:
     import flax.linen as nn
     import jax
+    import jax.numpy as jnp
 
     from train.config import preset
     from train.dqn import make_chunk, seed_keys
@@ -48,6 +53,8 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
             x = nn.relu(nn.Dense(self.hidden_size)(x))
             return nn.Dense(self.num_actions)(x)
 
+    if variant == "adam_floor":
+        return adam_floor(seeds, episode_length, repeats)
     cfg = preset(
         "paper",
         num_episodes=1,
@@ -60,8 +67,8 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
         network = DenseOneHotQNetwork(cfg.env.num_states, cfg.env.num_actions, cfg.hidden_size)
     init, run = make_chunk(cfg, network=network)
     init_seeds = jax.jit(jax.vmap(init))
-    chunk = jax.jit(jax.vmap(lambda c: run(c, 1)))
-    carry = init_seeds(seed_keys(0, seeds))
+    chunk = jax.jit(jax.vmap(lambda c: run(c, 1)), donate_argnums=0)
+    carry = jax.tree.map(jnp.copy, init_seeds(seed_keys(0, seeds)))  # distinct, donatable
     t0 = time.perf_counter()
     compiled = chunk.lower(carry).compile()
     compile_s = time.perf_counter() - t0
@@ -80,6 +87,48 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
         "us_per_step_per_seed": best / (seeds * episode_length) * 1e6,
         "compile_s": compile_s,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+
+
+def adam_floor(seeds: int, num_steps: int, repeats: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from train.config import DQNConfig
+
+    cfg = DQNConfig()
+    per_agent = cfg.env.num_states * cfg.hidden_size + cfg.hidden_size * (cfg.env.num_actions + 1)
+    n = seeds * cfg.env.num_uavs * per_agent
+    b1, b2, lr, eps = 0.9, 0.999, cfg.learning_rate, 1e-8
+
+    @jax.jit
+    def passes(p, m, v):
+        def body(c, t):
+            p, m, v = c
+            m, v = b1 * m, b2 * v  # the gradient is zero on all but a few rows
+            p = p - lr * (m / (1 - b1**t)) / (jnp.sqrt(v / (1 - b2**t)) + eps)
+            return (p, m, v), None
+
+        steps = jnp.arange(1, num_steps + 1, dtype=jnp.float32)
+        return jax.lax.scan(body, (p, m, v), steps)[0]
+
+    state = (jnp.ones(n), jnp.full(n, 1e-3), jnp.full(n, 1e-6))
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(passes(*state))
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(passes(*state))
+        best = min(best, time.perf_counter() - t0)
+    return {
+        "variant": "adam_floor",
+        "seeds": seeds,
+        "steps_per_s": seeds * num_steps / best,
+        "us_per_step_per_seed": best / (seeds * num_steps) * 1e6,
+        "compile_s": compile_s,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "parameters": n,
     }
 
 

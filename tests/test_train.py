@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxuav
 from train import cli, driver, replay
 from train.config import DQNConfig, preset
 from train.dqn import epsilon, make_chunk, make_train, seed_keys
@@ -131,12 +132,11 @@ def test_different_seeds_give_different_inits_and_curves(tiny_runs):
 
 def test_chunked_run_equals_single_scan(tiny_runs):
     cfg, (carry, metrics), _, _ = tiny_runs
-    init, run = make_chunk(cfg)
-    chunk = jax.jit(jax.vmap(lambda c: run(c, cfg.chunk_episodes)))
-    state = jax.vmap(init)(seed_keys(0, 3))
+    init_seeds, chunk = driver.compiled_chunk(cfg)  # the driver's own (donating) programs
+    state = init_seeds(seed_keys(0, 3))
     parts = []
-    for _ in range(cfg.num_episodes // cfg.chunk_episodes):
-        state, m = chunk(state)
+    for i in range(cfg.num_episodes // cfg.chunk_episodes):
+        state, m = chunk(state, jnp.int32(i * cfg.chunk_episodes))
         parts.append(m)
     chunked = jax.tree.map(lambda *x: jnp.concatenate(x, axis=1), *parts)
     metrics = dict(metrics)
@@ -234,23 +234,44 @@ def test_greedy_policy_learns_the_tiny_config(tmp_path):
 def test_sparse_adam_updates_only_the_batch_rows():
     from train.sparse_adam import sparse_adam
 
-    params = {"params": {"input": {"kernel": jnp.ones((6, 3)), "bias": jnp.zeros(3)}}}
-    grads = {
+    params = {
         "params": {
-            "input": {
-                "kernel": jnp.zeros((6, 3)).at[1].set(2.0).at[4].set(-1.0),
-                "bias": jnp.ones(3),
-            }
+            "input": {"kernel": jnp.ones((6, 3)), "bias": jnp.zeros(3)},
+            "output": {"kernel": jnp.ones((3, 2)), "bias": jnp.zeros(2)},
         }
     }
+    head_grads = jax.tree.map(jnp.ones_like, params)
+    rows = jnp.array([1, 4, 1])
+    row_grads = jnp.array([[2.0, 2.0, 2.0], [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]])
     opt = sparse_adam(0.1)
-    updates, state = opt.update(grads, opt.init(params), params, jnp.array([1, 4, 1]))
-    kernel_update = np.asarray(updates["params"]["input"]["kernel"])
-    assert np.all(kernel_update[[0, 2, 3, 5]] == 0)
-    np.testing.assert_allclose(kernel_update[1], -0.1, rtol=1e-4)  # Adam's first step: -lr·sign
-    np.testing.assert_allclose(kernel_update[4], 0.1, rtol=1e-4)
-    np.testing.assert_allclose(updates["params"]["input"]["bias"], -0.1, rtol=1e-4)
+    new, state = opt.apply(params, opt.init(params), rows, row_grads, head_grads, jnp.bool_(True))
+    kernel = np.asarray(new["params"]["input"]["kernel"])
+    np.testing.assert_array_equal(kernel[[0, 2, 3, 5]], 1.0)  # untouched rows stay
+    np.testing.assert_allclose(kernel[1], 0.9, rtol=1e-4)  # Adam's first step: -lr·sign
+    np.testing.assert_allclose(kernel[4], 1.1, rtol=1e-4)
+    mu = np.asarray(state.mu["params"]["input"]["kernel"])
+    np.testing.assert_allclose(mu[1], 0.1 * 3.0, rtol=1e-6)  # duplicates summed: 2 + 1
+    np.testing.assert_array_equal(mu[[0, 2, 3, 5]], 0.0)
+    np.testing.assert_allclose(new["params"]["output"]["bias"], -0.1, rtol=1e-4)
     assert int(state.count) == 1
+    same, same_state = opt.apply(params, state, rows, row_grads, head_grads, jnp.bool_(False))
+    chex.assert_trees_all_equal(same, params)
+    chex.assert_trees_all_equal(same_state, state)
+
+
+def test_q_from_input_rows_is_the_network():
+    from train.network import QNetwork, q_from_input_rows
+
+    net = QNetwork(num_actions=5, hidden_size=7, num_states=11)
+    idx = jnp.array([0, 3, 10])
+    params = net.init(jax.random.key(0), idx)
+    rows = params["params"]["input"]["kernel"][idx]
+    np.testing.assert_allclose(q_from_input_rows(params, rows), net.apply(params, idx), rtol=1e-6)
+
+
+def test_sparse_adam_needs_index_observations():
+    with pytest.raises(ValueError, match="optimizer"):
+        DQNConfig(optimizer="sparse_adam", env=jaxuav.EnvConfig(obs_mode="features"))
 
 
 def test_sparse_adam_trains_end_to_end():
@@ -263,3 +284,31 @@ def test_sparse_adam_trains_end_to_end():
     carry, metrics = jax.jit(jax.vmap(make_train(cfg)))(seed_keys(0, 2))
     chex.assert_tree_all_finite(metrics)
     assert np.all(np.asarray(metrics["loss"])[:, 1:] > 0)
+
+
+@pytest.mark.parametrize("unit, every", [("episodes", 2), ("steps", 45)])
+def test_target_network_syncs_on_schedule(unit, every):
+    """Hard copy every N episodes (or steps): the target changes only at a sync."""
+    cfg = tiny(
+        num_episodes=3,
+        chunk_episodes=3,
+        target_update_unit=unit,
+        target_update_every=every,
+        env_overrides={"episode_length": 30},
+    )
+    init, run = make_chunk(cfg)
+    carry = init(jax.random.key(0))
+    first = carry.target_params
+    carry, _ = jax.jit(lambda c: run(c, 1))(carry)  # 30 steps, no sync yet
+    chex.assert_trees_all_equal(carry.target_params, first)
+    carry, _ = jax.jit(lambda c: run(c, 1, 1))(carry)  # episode 2 / step 45 syncs
+    if unit == "episodes":
+        chex.assert_trees_all_equal(carry.target_params, carry.params)
+    else:
+        assert not np.array_equal(
+            carry.target_params["params"]["output"]["bias"], first["params"]["output"]["bias"]
+        )
+        assert not np.array_equal(
+            carry.target_params["params"]["output"]["bias"],
+            carry.params["params"]["output"]["bias"],
+        )

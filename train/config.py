@@ -93,6 +93,12 @@ class DQNConfig:
         require_choice("eps_schedule", self.eps_schedule, EPS_SCHEDULES)
         require_choice("target_update_unit", self.target_update_unit, TARGET_UPDATE_UNITS)
         require_choice("optimizer", self.optimizer, OPTIMIZERS)
+        require(
+            self.optimizer != "sparse_adam" or self.env.obs_mode == "index",
+            "optimizer",
+            self.optimizer,
+            "'adam' with obs_mode='features' (sparse_adam updates rows of the one-hot layer)",
+        )
         require(self.users_seed >= 0, "users_seed", self.users_seed, ">= 0")
         require(
             self.num_antennas == int(self.num_antennas) and self.num_antennas > self.env.num_pilots,

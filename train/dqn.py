@@ -33,7 +33,7 @@ from flax import struct
 import jaxuav
 from train import replay
 from train.config import DQNConfig
-from train.network import QNetwork
+from train.network import QNetwork, q_from_input_rows
 from train.sparse_adam import sparse_adam
 
 # Per-episode sums of these info entries are recorded when the environment provides them.
@@ -143,20 +143,49 @@ def make_chunk(
             episode=jnp.zeros((), jnp.int32),
         )
 
-    def learn(carry: Carry, key: jax.Array):
+    def learn(carry: Carry, key: jax.Array, enabled: jax.Array):
+        """One Adam step per agent on a fresh minibatch; a no-op where ``enabled`` is False."""
         batch = replay.sample(carry.memory, key, batch_size)
+        if config.optimizer == "sparse_adam":
+            return jax.vmap(sparse_step, in_axes=(0, 0, 0, 0, None))(
+                carry.params, carry.target_params, carry.opt_state, batch, enabled
+            )
         loss, grads = jax.vmap(jax.value_and_grad(loss_fn))(
             carry.params, carry.target_params, batch
         )
-        if config.optimizer == "sparse_adam":
-            updates, opt_state = jax.vmap(optimizer.update)(
-                grads, carry.opt_state, carry.params, batch.obs
-            )
-        else:
-            updates, opt_state = jax.vmap(optimizer.update)(grads, carry.opt_state, carry.params)
-        return optax.apply_updates(carry.params, updates), opt_state, loss
+        updates, opt_state = jax.vmap(optimizer.update)(grads, carry.opt_state, carry.params)
+        # Before the memory holds a batch the step is computed and discarded: under vmap
+        # over seeds a cond would become this select anyway.
+        params = jax.tree.map(
+            lambda n, o: jnp.where(enabled, n, o),
+            optax.apply_updates(carry.params, updates),
+            carry.params,
+        )
+        opt_state = jax.tree.map(lambda n, o: jnp.where(enabled, n, o), opt_state, carry.opt_state)
+        return params, opt_state, loss
 
-    def env_step(carry: Carry) -> tuple[Carry, dict]:
+    def sparse_step(params, target_params, opt_state, batch, enabled):
+        # Differentiate with respect to the gathered rows, never the dense one-hot layer.
+        rows = params["params"]["input"]["kernel"][batch.obs]
+
+        def loss_of_rows(rows, params):
+            q = q_from_input_rows(params, rows)
+            q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=1)[:, 0]
+            q_next = jnp.max(network.apply(target_params, batch.next_obs), axis=1)
+            not_terminal = 1.0 - batch.terminated.astype(q.dtype)
+            target = batch.reward + config.discount * not_terminal * q_next
+            return jnp.mean((q_taken - jax.lax.stop_gradient(target)) ** 2)
+
+        # loss_of_rows never reads the dense kernel, so its (zero) gradient is dead code.
+        loss, (row_grads, head_grads) = jax.value_and_grad(loss_of_rows, argnums=(0, 1))(
+            rows, params
+        )
+        params, opt_state = optimizer.apply(
+            params, opt_state, batch.obs, row_grads, head_grads, enabled
+        )
+        return params, opt_state, loss
+
+    def env_step(carry: Carry, step_number: jax.Array) -> tuple[Carry, dict]:
         key, key_explore, key_random, key_env, key_sample = jax.random.split(
             jax.random.wrap_key_data(carry.key), 5
         )
@@ -178,23 +207,20 @@ def make_chunk(
             terminated=jnp.broadcast_to(terminated, (num_agents,)),
         )
         carry = carry.replace(memory=replay.add(carry.memory, transition))
-        # Once the memory holds a batch every step learns; the first batch_size - 1 steps
-        # compute the update and discard it (cheaper than a cond under vmap over seeds).
+        # Once the memory holds a batch every step learns (learn gates the first steps).
         can_learn = replay.can_sample(carry.memory, batch_size)
-        new_params, new_opt_state, loss = learn(carry, key_sample)
-        pick = lambda new, old: jax.tree.map(  # noqa: E731
-            lambda n, o: jnp.where(can_learn, n, o), new, old
-        )
-        params = pick(new_params, carry.params)
+        params, opt_state, loss = learn(carry, key_sample, can_learn)
         target_params = carry.target_params
         global_step = carry.global_step + 1
         if config.target_update_unit == "steps":
-            sync = global_step % config.target_update_every == 0
-            target_params = jax.tree.map(lambda p, t: jnp.where(sync, p, t), params, target_params)
+            # step_number is unbatched under a vmap over seeds (see episode), so this is a
+            # real branch, not a select over every weight on every step.
+            sync = (step_number + 1) % config.target_update_every == 0
+            target_params = jax.lax.cond(sync, lambda: params, lambda: target_params)
         carry = carry.replace(
             params=params,
             target_params=target_params,
-            opt_state=pick(new_opt_state, carry.opt_state),
+            opt_state=opt_state,
             env_state=env_state,
             obs=obs,
             key=jax.random.key_data(key),
@@ -210,33 +236,40 @@ def make_chunk(
             record["final_uav_xy_m"] = info["uav_xy_m"]
         return carry, record
 
-    def accumulate(loop, _):
+    def accumulate(loop, step_number):
         # Running sums in the carry: a fixed, sequential order of additions, so a chunked
         # run reduces exactly like a single scan (a stacked jnp.sum may be reordered).
         carry, sums = loop
-        carry, record = env_step(carry)
+        carry, record = env_step(carry, step_number)
         sums = {k: (v if k == "final_uav_xy_m" else sums[k] + v) for k, v in record.items()}
         return (carry, sums), None
 
-    def episode(carry: Carry, _):
-        _, record_shape = jax.eval_shape(env_step, carry)
+    def episode(carry: Carry, episode_number: jax.Array):
+        _, record_shape = jax.eval_shape(env_step, carry, episode_number)
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record_shape)
-        (carry, sums), _ = jax.lax.scan(accumulate, (carry, zeros), None, config.steps_per_episode)
+        length = config.steps_per_episode
+        step_numbers = episode_number * length + jnp.arange(length, dtype=jnp.int32)
+        (carry, sums), _ = jax.lax.scan(accumulate, (carry, zeros), step_numbers)
         learned = sums.pop("learned")
         sums["loss"] = sums["loss"] / jnp.maximum(learned, 1.0)
         sums["epsilon"] = epsilon(config, carry.global_step - 1)
-        episode_index = carry.episode + 1
         if config.target_update_unit == "episodes":
-            sync = episode_index % config.target_update_every == 0
+            # episode_number is the same for every seed (it is not part of the vmapped
+            # carry), so this stays a real branch under vmap: the dense copy runs only on
+            # sync episodes instead of a select over all weights every episode.
+            sync = (episode_number + 1) % config.target_update_every == 0
             carry = carry.replace(
-                target_params=jax.tree.map(
-                    lambda p, t: jnp.where(sync, p, t), carry.params, carry.target_params
-                )
+                target_params=jax.lax.cond(sync, lambda: carry.params, lambda: carry.target_params)
             )
-        return carry.replace(episode=episode_index), sums
+        return carry.replace(episode=carry.episode + 1), sums
 
-    def run(carry: Carry, num_episodes: int) -> tuple[Carry, dict]:
-        return jax.lax.scan(episode, carry, None, num_episodes)
+    def run(carry: Carry, num_episodes: int, first_episode=0) -> tuple[Carry, dict]:
+        """Play ``num_episodes`` episodes from ``carry``, whose episode count is ``first_episode``.
+
+        Pass ``first_episode`` unbatched (``in_axes=None`` under a vmap over seeds).
+        """
+        numbers = jnp.asarray(first_episode, jnp.int32) + jnp.arange(num_episodes, dtype=jnp.int32)
+        return jax.lax.scan(episode, carry, numbers)
 
     return init, run
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import flax.serialization
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from train import io
@@ -59,8 +60,17 @@ def compiled_chunk(config: DQNConfig):
     """``(init_seeds(keys) -> carry, chunk(carry) -> (carry, metrics))``, vmapped and jitted."""
     init, run = make_chunk(config)
     chunk = _chunk_size(config)
-    init_seeds = jax.jit(jax.vmap(init))
-    run_seeds = jax.jit(jax.vmap(lambda c: run(c, chunk)))
+    jitted_init = jax.jit(jax.vmap(init))
+
+    def init_seeds(keys):
+        # Fresh buffers per leaf: jit may return target_params and params as one buffer,
+        # which a donating call would then be handed twice.
+        return jax.tree.map(jnp.copy, jitted_init(keys))
+
+    # The carry is donated: each chunk updates weights, moments and memories in place.
+    run_seeds = jax.jit(
+        jax.vmap(lambda c, first: run(c, chunk, first), in_axes=(0, None)), donate_argnums=0
+    )
     return init_seeds, run_seeds
 
 
@@ -83,7 +93,7 @@ def _train_loop(config, run_dir, carry, metrics, manifest, run_seeds, progress, 
     while done < config.num_episodes:
         if stop_after is not None and chunks_run >= stop_after:
             break
-        carry, new = run_seeds(carry)
+        carry, new = run_seeds(carry, jnp.int32(done))
         new = jax.tree.map(np.asarray, new)
         metrics = (
             new

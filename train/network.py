@@ -48,3 +48,15 @@ class QNetwork(nn.Module):
         else:
             hidden = nn.Dense(self.hidden_size, name="input")(obs)
         return nn.Dense(self.num_actions, name="output")(nn.relu(hidden))
+
+
+def q_from_input_rows(params, input_rows: jax.Array) -> jax.Array:
+    """``QNetwork.apply(params, index)`` given the gathered rows ``kernel[index]`` ``[..., H]``.
+
+    The same function, written out so that a gradient can be taken with respect
+    to the gathered rows alone (the opt-in sparse optimiser never forms the dense
+    ``[num_states, H]`` gradient of the one-hot layer).
+    """
+    p = params["params"]
+    hidden = nn.relu(input_rows + p["input"]["bias"])
+    return hidden @ p["output"]["kernel"] + p["output"]["bias"]

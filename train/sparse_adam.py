@@ -1,4 +1,4 @@
-"""Opt-in SparseAdam: Adam whose first-layer update touches only the rows a batch used.
+"""Opt-in SparseAdam: Adam whose one-hot-layer update touches only the rows a batch used.
 
 This is **not** the paper's optimiser. Dense Adam moves every row of the
 one-hot layer on every step (its moments keep decaying and its update
@@ -7,6 +7,11 @@ PyTorch's ``torch.optim.SparseAdam``, this variant updates the moments and the
 weights of the touched rows only, with the global step count for bias
 correction. Every other parameter gets ordinary dense Adam. It is selected
 with ``DQNConfig(optimizer="sparse_adam")`` and needs integer observations.
+
+The update works on rows end to end: the caller passes the gradient with
+respect to the gathered rows ``kernel[rows]`` (``[batch, H]``, one per sample),
+duplicates are summed, and weights and moments are read and written at those
+rows only, in place. Per step it costs ``O(batch · H)``, not ``O(states · H)``.
 """
 
 from __future__ import annotations
@@ -17,26 +22,15 @@ import jax
 import jax.numpy as jnp
 import optax
 
-SPARSE_PATH = ("params", "input", "kernel")
-
 
 class SparseAdamState(NamedTuple):
-    count: jax.Array
-    mu: optax.Params
-    nu: optax.Params
-
-
-def _is_sparse(path) -> bool:
-    keys = tuple(getattr(p, "key", getattr(p, "name", None)) for p in path)
-    return keys[-len(SPARSE_PATH) :] == SPARSE_PATH
+    count: jax.Array  # [] int32, steps applied
+    mu: optax.Params  # first moments, shaped like the params
+    nu: optax.Params  # second moments
 
 
 class SparseAdam(NamedTuple):
-    """``init(params)`` and ``update(grads, state, params, rows) -> (updates, state)``.
-
-    ``updates`` is dense for the small layers and, for the one-hot kernel, zero
-    except on ``rows`` (so ``optax.apply_updates`` applies it unchanged).
-    """
+    """``init(params)``; ``apply(params, state, rows, row_grads, head_grads, enabled)``."""
 
     learning_rate: float
     b1: float = 0.9
@@ -44,39 +38,67 @@ class SparseAdam(NamedTuple):
     eps: float = 1e-8
 
     def init(self, params) -> SparseAdamState:
-        zeros = jax.tree.map(jnp.zeros_like, params)
-        return SparseAdamState(
-            jnp.zeros((), jnp.int32), zeros, jax.tree.map(jnp.zeros_like, params)
-        )
+        zeros = lambda: jax.tree.map(jnp.zeros_like, params)  # noqa: E731
+        return SparseAdamState(jnp.zeros((), jnp.int32), zeros(), zeros())
 
-    def update(self, grads, state: SparseAdamState, params, rows: jax.Array):
-        del params
-        count = state.count + 1
-        correction1 = 1.0 - self.b1 ** count.astype(jnp.float32)
-        correction2 = 1.0 - self.b2 ** count.astype(jnp.float32)
+    def apply(self, params, state: SparseAdamState, rows, row_grads, head_grads, enabled):
+        """One step; returns ``(params, state)``, both unchanged where ``enabled`` is False.
 
-        def adam(g, m, v):
+        Args:
+          params: flax params with a one-hot layer at ``params["params"]["input"]["kernel"]``.
+          state: :class:`SparseAdamState`.
+          rows: ``[B]`` int row indices of the batch.
+          row_grads: ``[B, H]`` gradient with respect to ``kernel[rows]``, per sample.
+          head_grads: gradient for every other leaf; the kernel entry is ignored.
+          enabled: scalar bool; False leaves everything as it was (no count increment).
+        """
+        count = state.count + enabled.astype(jnp.int32)
+        t = count.astype(jnp.float32)
+        correction1, correction2 = 1.0 - self.b1**t, 1.0 - self.b2**t
+
+        def adam(p, g, m, v):
             m = self.b1 * m + (1.0 - self.b1) * g
             v = self.b2 * v + (1.0 - self.b2) * g * g
-            step = -self.learning_rate * (m / correction1) / (jnp.sqrt(v / correction2) + self.eps)
-            return step, m, v
+            p = p - self.learning_rate * (m / correction1) / (jnp.sqrt(v / correction2) + self.eps)
+            return p, m, v
 
-        def leaf(path, g, m, v):
-            if not _is_sparse(path):
-                return adam(g, m, v)
-            step_rows, m_rows, v_rows = adam(g[rows], m[rows], v[rows])
-            # Duplicate rows carry the same summed gradient, hence write the same values.
-            return (
-                jnp.zeros_like(g).at[rows].set(step_rows),
-                m.at[rows].set(m_rows),
-                v.at[rows].set(v_rows),
-            )
+        def gated(new, old):
+            return jax.tree.map(lambda n, o: jnp.where(enabled, n, o), new, old)
 
-        out = jax.tree_util.tree_map_with_path(leaf, grads, state.mu, state.nu)
-        pick = lambda i: jax.tree.map(  # noqa: E731
-            lambda t: t[i], out, is_leaf=lambda x: isinstance(x, tuple)
+        kernel = params["params"]["input"]["kernel"]
+        mu_k, nu_k = state.mu["params"]["input"]["kernel"], state.nu["params"]["input"]["kernel"]
+        same = (rows[:, None] == rows[None, :]).astype(row_grads.dtype)
+        summed = same @ row_grads  # a row drawn twice gets its summed gradient, both times
+        old_rows = (kernel[rows], mu_k[rows], nu_k[rows])
+        new_rows = gated(adam(*old_rows[:1], summed, *old_rows[1:]), old_rows)
+        kernel, mu_k, nu_k = (
+            full.at[rows].set(r) for full, r in zip((kernel, mu_k, nu_k), new_rows, strict=True)
         )
-        return pick(0), SparseAdamState(count, pick(1), pick(2))
+
+        # The small layers: ordinary dense Adam on the head (and the input bias).
+        def dense_leaf(path, p, g, m, v):
+            if _is_one_hot_kernel(path):
+                return p, m, v
+            return gated(adam(p, g, m, v), (p, m, v))
+
+        out = jax.tree_util.tree_map_with_path(dense_leaf, params, head_grads, state.mu, state.nu)
+        is_triple = lambda x: isinstance(x, tuple)  # noqa: E731
+        part = lambda i: jax.tree.map(lambda x: x[i], out, is_leaf=is_triple)  # noqa: E731
+        new_params, mu, nu = part(0), part(1), part(2)
+        new_params = _set_kernel(new_params, kernel)
+        mu, nu = _set_kernel(mu, mu_k), _set_kernel(nu, nu_k)
+        return new_params, SparseAdamState(count, mu, nu)
+
+
+def _is_one_hot_kernel(path) -> bool:
+    keys = tuple(getattr(p, "key", None) for p in path)
+    return keys[-3:] == ("params", "input", "kernel")
+
+
+def _set_kernel(tree, kernel):
+    inner = dict(tree["params"])
+    inner["input"] = dict(inner["input"], kernel=kernel)
+    return dict(tree, params=inner)
 
 
 def sparse_adam(learning_rate: float) -> SparseAdam:
