@@ -37,11 +37,13 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxuav import physics
@@ -145,20 +147,16 @@ def apply_actions(
     chex.assert_shape(action, (cfg.num_uavs,))
     action = action.astype(jnp.int32)
     valid = (action >= 0) & (action < cfg.num_actions)
-    is_move = valid & (action < NUM_MOVES)
-    is_power = valid & (action >= NUM_MOVES)
-
-    move_table = jnp.asarray(MOVES, jnp.int32)
-    step_xy = move_table[jnp.clip(action, 0, NUM_MOVES - 1)] * is_move[:, None]
+    # One gather from a static decode table: integer // and % would be re-expanded (sign
+    # fix-ups and all) into every fused consumer of the decoded values.
+    decoded = jnp.asarray(action_table(cfg))[jnp.where(valid, action, cfg.num_actions)]
+    step_xy, user, pilot, delta = decoded[:, 0:2], decoded[:, 2], decoded[:, 3], decoded[:, 4]
     uav_cell = jnp.clip(state.uav_cell + step_xy, 0, cfg.lattice_side - 1)
-
-    power_index = jnp.clip(action - NUM_MOVES, 0, 2 * cfg.num_streams - 1)
-    stream = power_index // 2
-    user, pilot = stream // cfg.num_pilots, stream % cfg.num_pilots
+    is_power = delta != 0
     if cfg.power_action_scope == "own_users":
         beta = _gains(uav_xy_m(state, cfg), params, cfg)
         is_power &= physics.associate(beta)[user] == jnp.arange(cfg.num_uavs)
-    delta = jnp.where(power_index % 2 == 0, 1, -1) * is_power
+        delta = delta * is_power
 
     level = state.power_level
     # Drones act one after another (MODEL §5); the loop is over a static, small count, and
@@ -168,6 +166,22 @@ def apply_actions(
         level = jnp.where(target, jnp.clip(level + delta[agent], 0, cfg.num_power_levels), level)
     cursor = jnp.where(is_power[:, None], jnp.stack([user, pilot], axis=-1), state.cursor)
     return EnvState(uav_cell=uav_cell, power_level=level, cursor=cursor, time=state.time)
+
+
+@functools.lru_cache(maxsize=64)
+def action_table(cfg: EnvConfig) -> np.ndarray:
+    """Decode table ``[num_actions + 1, 5]`` int32 of ``(dx, dy, user, pilot, delta)``.
+
+    Row ``a`` is action ``a`` (module docstring); the last row is the no-op that every
+    out-of-range action maps to.
+    """
+    table = np.zeros((cfg.num_actions + 1, 5), np.int32)
+    table[:NUM_MOVES, 0:2] = MOVES
+    for stream in range(cfg.num_streams):
+        user, pilot = divmod(stream, cfg.num_pilots)
+        for sign, offset in ((1, 0), (-1, 1)):
+            table[NUM_MOVES + 2 * stream + offset, 2:5] = (user, pilot, sign)
+    return table
 
 
 def _stream_mask(user: jax.Array, pilot: jax.Array, cfg: EnvConfig) -> jax.Array:

@@ -269,7 +269,7 @@ def unrolled_sum(x: jax.Array, axis: int) -> jax.Array:
     Under ``vmap`` a reduction over a trailing axis of size 2-6 is its own slow
     kernel on CPU; written out, the adds fuse with their neighbours.
     """
-    parts = [jnp.take(x, i, axis=axis) for i in range(x.shape[axis])]
+    parts = [jax.lax.index_in_dim(x, i, axis, keepdims=False) for i in range(x.shape[axis])]
     return sum(parts[1:], parts[0])
 
 
