@@ -217,7 +217,10 @@ def test_adding_a_stream_never_raises_another_streams_sinr(net, data):
         without[g, w] = 0.0
         more = without.copy()
         more[g, w] = 0.5
-        for mode in ("error_all", "strict"):
+        # error_all only: under strict ZF a new stream can make a drone start estimating
+        # a pilot, which suppresses other cells' users on it and may *raise* their SINR
+        # (hypothesis found such a case, e.g. M = 10, 3 users, 2 drones).
+        for mode in ("error_all",):
             g0 = np.asarray(
                 sinr(jnp.asarray(uav), params.user_xy_m, jnp.asarray(without), params, mu_mode=mode)
             )

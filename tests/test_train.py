@@ -162,7 +162,8 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path):
     argv += ["--out", str(tmp_path), "--name", "run", "--no-progress"]
     summary = cli.main(argv)
     run_dir = tmp_path / "run"
-    for name in ("manifest.json", "metrics.npz", "checkpoint.npz", "params.msgpack", "figure1.png"):
+    files = ("manifest.json", "metrics.npz", "checkpoint.npz", "params.msgpack", "figure1.png")
+    for name in (*files, "benchmarks.json"):
         assert (run_dir / name).exists(), name
     manifest = json.loads((run_dir / "manifest.json").read_text())
     assert manifest["finished"] and manifest["episodes_done"] == 4 and manifest["num_seeds"] == 2
@@ -171,6 +172,15 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path):
         manifest["environment"]
     )
     assert len(summary["final_mean_reward_per_step_per_seed"]) == 2
+    bench = json.loads((run_dir / "benchmarks.json").read_text())
+    # tiny: one drone, one user on the lattice -> both optima are R1's 18.7795 per step
+    assert bench["relaxed_interference_free_per_step"] == pytest.approx(18.779542, rel=2e-5)
+    assert bench["exact_lattice_per_step"] == pytest.approx(18.779542, rel=2e-5)
+    np.testing.assert_allclose(
+        summary["fraction_of_relaxed_per_seed"],
+        np.asarray(summary["final_mean_reward_per_step_per_seed"]) / 18.779542,
+        rtol=2e-5,
+    )
     before = (run_dir / "metrics.npz").read_bytes()
     with pytest.raises(SystemExit, match="already exists"):
         cli.main(argv)

@@ -10,8 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from train import driver
+from jaxuav import optimum
+from train import driver, io
 from train.config import PRESETS, preset
+from train.dqn import make_env
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,8 +75,38 @@ def config_from_args(args):
     return preset(args.preset, env_overrides=env_overrides, **overrides)
 
 
-def summarise(run_dir: Path, metrics: dict, steps_per_episode: int) -> dict:
-    """Final 50-episode mean of the team reward per seed (cumulative and per step)."""
+#: Exact lattice optima up to this many candidates are computed for every run (~1 s at 4e6).
+EXACT_OPTIMUM_LIMIT = 2e7
+
+
+def benchmarks(config) -> dict:
+    """Per-step benchmarks for a run's network: relaxed optimum and, when cheap, the exact one.
+
+    Written to ``benchmarks.json`` in the run directory; the figure draws them
+    ``× steps_per_episode``.
+    """
+    env, env_params = make_env(config)
+    relaxed = optimum.relaxed_optimum(env_params, config.env)
+    out = {
+        "relaxed_interference_free_per_step": relaxed["interference_free_per_step"],
+        "relaxed_full_eq4_per_step": relaxed["full_eq4_per_step"],
+        "relaxed_uav_xy_m": relaxed["uav_xy_m"].tolist(),
+        "exact_lattice_per_step": None,
+    }
+    try:
+        exact = optimum.exact_lattice_optimum(
+            env_params, config.env, max_enumeration=EXACT_OPTIMUM_LIMIT
+        )
+        out["exact_lattice_per_step"] = exact["team_reward"]
+        out["exact_uav_xy_m"] = exact["uav_xy_m"].tolist()
+        out["exact_power_level"] = exact["power_level"].tolist()
+    except ValueError as err:
+        out["exact_lattice_skipped"] = str(err)
+    return out
+
+
+def summarise(run_dir: Path, metrics: dict, steps_per_episode: int, bench: dict) -> dict:
+    """Final 50-episode mean of the team reward per seed, and as fractions of the benchmarks."""
     reward = metrics.get("team_reward", metrics["episode_reward"][..., 0])
     window = min(50, reward.shape[1])
     final = reward[:, -window:].mean(axis=1)
@@ -84,7 +116,15 @@ def summarise(run_dir: Path, metrics: dict, steps_per_episode: int) -> dict:
         "final_window_episodes": window,
         "final_mean_episode_reward_per_seed": final.tolist(),
         "final_mean_reward_per_step_per_seed": (final / steps_per_episode).tolist(),
+        "fraction_of_relaxed_per_seed": (
+            final / steps_per_episode / bench["relaxed_interference_free_per_step"]
+        ).tolist(),
+        "benchmarks": bench,
     }
+    if bench["exact_lattice_per_step"] is not None:
+        summary["fraction_of_exact_per_seed"] = (
+            final / steps_per_episode / bench["exact_lattice_per_step"]
+        ).tolist()
     return summary
 
 
@@ -108,19 +148,30 @@ def main(argv=None) -> dict:
             )
         except FileExistsError as err:
             sys.exit(f"error: {err}")
-    summary = summarise(run_dir, metrics, config.steps_per_episode)
+    bench = benchmarks(config)
+    io.atomic_write_json(Path(run_dir) / "benchmarks.json", bench)
+    summary = summarise(run_dir, metrics, config.steps_per_episode, bench)
     summary["wall_s"] = time.perf_counter() - t0
     if not args.no_plot:
         try:
             from figures.figure1 import plot_run
 
-            summary["figure"] = str(plot_run(run_dir))
+            length = config.steps_per_episode
+            lines = {
+                "relaxed optimum (paper)": bench["relaxed_interference_free_per_step"] * length
+            }
+            if bench["exact_lattice_per_step"] is not None:
+                lines["exact lattice optimum"] = bench["exact_lattice_per_step"] * length
+            summary["figure"] = str(plot_run(run_dir, lines=lines))
         except ImportError as err:  # matplotlib is the [figures] extra
             summary["figure"] = f"skipped: {err}"
     for seed, value in enumerate(summary["final_mean_reward_per_step_per_seed"]):
+        exact = summary.get("fraction_of_exact_per_seed")
         print(
             f"seed {seed}: final {summary['final_window_episodes']}-episode mean "
-            f"{value:.4f} per step ({value * config.steps_per_episode:.1f} per episode)"
+            f"{value:.4f} per step ({value * config.steps_per_episode:.1f} per episode), "
+            f"{100 * summary['fraction_of_relaxed_per_seed'][seed]:.1f} % of the relaxed optimum"
+            + (f", {100 * exact[seed]:.1f} % of the exact lattice optimum" if exact else "")
         )
     print(json.dumps(summary, default=lambda x: np.asarray(x).tolist()))
     return summary

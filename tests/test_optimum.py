@@ -1,0 +1,82 @@
+"""Relaxed centralized optimum (MODEL §4, §7.2, §7.4) and the exact lattice optimum (§7.3)."""
+
+import jax
+import numpy as np
+import pytest
+
+import jaxuav
+from jaxuav import optimum
+from tests.conftest import x64
+
+R2_USERS = [[100.0, 100.0], [400.0, 350.0]]
+
+
+def test_r2_relaxed_optimum_puts_a_drone_above_each_user(precision):
+    cfg = jaxuav.EnvConfig()
+    result = optimum.relaxed_optimum(jaxuav.make_params(cfg, R2_USERS), cfg)
+    assert sorted(map(tuple, result["uav_xy_m"])) == sorted(map(tuple, R2_USERS))
+    assert result["log2_distance_sum"] == pytest.approx(13.287712, rel=1e-7)
+    assert result["interference_free_per_step"] == pytest.approx(37.559085, rel=precision)
+    assert result["per_episode"] == pytest.approx(75118.17, rel=precision)
+    assert result["full_eq4_per_step"] == pytest.approx(37.308101, rel=max(precision, 4e-6))
+
+
+@pytest.mark.parametrize(
+    "users, x_ref, value_ref",
+    [
+        ([[200.0, 250.0], [300.0, 250.0]], 250.0, 13.609640),  # s <= 2h: the midpoint
+        ([[50.0, 250.0], [450.0, 250.0]], 76.795, 15.287712),  # s > 2h: off the midpoint
+    ],
+)
+def test_one_drone_two_users_closed_form(users, x_ref, value_ref):
+    cfg = jaxuav.EnvConfig(num_uavs=1)
+    result = optimum.relaxed_optimum(jaxuav.make_params(cfg, users), cfg)
+    x, y = result["uav_xy_m"][0]
+    assert min(x, 500 - x) == pytest.approx(x_ref, abs=1e-3) and y == pytest.approx(250.0)
+    assert result["log2_distance_sum"] == pytest.approx(value_ref, abs=1e-6)
+    midpoint = optimum.log_distance_sum(np.array([250.0, 250.0]), np.array(users), 100.0)
+    assert result["log2_distance_sum"] <= midpoint + 1e-12
+
+
+def test_grid_search_agrees_with_the_closed_form():
+    users = np.array([[50.0, 250.0], [450.0, 250.0]])
+    closed_xy, closed = optimum.best_single_drone_position(users, 100.0, 500.0)
+    # The same two users plus a copy of the first: weights 2:1, so only the grid path runs.
+    grid_xy, grid = optimum.best_single_drone_position(users[[0, 0, 1]], 100.0, 500.0, 1.0)
+    assert closed == pytest.approx(15.287712, abs=1e-6)
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(0, 500, size=(200, 2)):  # no random point beats the search
+        assert grid <= optimum.log_distance_sum(q, users[[0, 0, 1]], 100.0) + 1e-9
+    assert optimum.log_distance_sum(closed_xy, users, 100.0) == pytest.approx(closed)
+    assert np.all((grid_xy >= 0) & (grid_xy <= 500))
+
+
+@pytest.mark.parametrize("mu_mode, value_ref", [("error_all", 37.308101), ("strict", 33.256054)])
+def test_r3_exact_lattice_optimum(mu_mode, value_ref):
+    cfg = jaxuav.EnvConfig(mu_mode=mu_mode)
+    result = optimum.exact_lattice_optimum(jaxuav.make_params(cfg, R2_USERS), cfg)
+    assert result["num_evaluated"] == 121**2 * 4**4
+    assert result["team_reward"] == pytest.approx(value_ref, rel=4e-6)
+    level = result["power_level"]
+    assert sorted(level.max(axis=1)) == [3, 3] and sorted(level.argmax(axis=1)) == [0, 1]
+    xy = sorted(map(tuple, result["uav_xy_m"]))
+    if mu_mode == "error_all":  # drones above the users, users on different pilots
+        assert xy == sorted(map(tuple, R2_USERS))
+    else:  # both users in one cell under the drone above u1; the other drone parked at (0, 0)
+        assert xy == [(0.0, 0.0), (100.0, 100.0)]
+
+
+def test_exact_optimum_in_float64_and_bounded_by_the_relaxed_value():
+    with x64(True):
+        cfg = jaxuav.EnvConfig()
+        params = jaxuav.make_params(cfg, R2_USERS)
+        exact = optimum.exact_lattice_optimum(params, cfg)["team_reward"]
+        relaxed = optimum.relaxed_optimum(params, cfg)["interference_free_per_step"]
+        assert exact == pytest.approx(37.308101, rel=1e-6)
+        assert exact <= relaxed
+
+
+def test_exact_optimum_refuses_an_infeasible_enumeration():
+    cfg = jaxuav.EnvConfig(num_users=4, num_pilots=6)
+    with pytest.raises(ValueError, match="max_enumeration"):
+        optimum.exact_lattice_optimum(jaxuav.default_params(cfg, jax.random.key(0)), cfg)
