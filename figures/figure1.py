@@ -2,6 +2,9 @@
 
     python -m figures.figure1 runs/<run> [--out figure1.png]
 
+Dashed lines: the relaxed optimum (the paper's benchmark) and the exact lattice
+optimum, per episode, from the run's ``benchmarks.json``.
+
 Stacked areas are the seed-mean per-episode reward of every (user, pilot) pair
 (seed Fig. 1's colours); the black line is the 50-episode moving average of the
 team reward (mean over seeds, band = min..max over seeds).
@@ -10,6 +13,7 @@ team reward (mean over seeds, band = min..max over seeds).
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import matplotlib
@@ -47,8 +51,10 @@ def plot_run(run_dir: Path, out: Path | None = None, window: int = 50, lines=Non
     ax.plot(episodes, avg.mean(axis=0), color="black", lw=1.5, label=f"{window}-episode average")
     if team.shape[0] > 1:
         ax.fill_between(episodes, avg.min(axis=0), avg.max(axis=0), color="black", alpha=0.15)
-    for label, value in (lines or {}).items():
-        ax.axhline(value, ls="--", lw=1.2, label=label)
+    # The paper draws its optimum in yellow; further reference lines get their own colours.
+    colours = ["goldenrod", "crimson", "purple"]
+    for (label, value), colour in zip((lines or {}).items(), colours, strict=False):
+        ax.axhline(value, ls="--", lw=1.4, color=colour, label=label)
     ax.set_xlabel("episode")
     ax.set_ylabel("cumulative reward")
     ax.set_title(f"{run_dir.name}: {team.shape[0]} seed(s)")
@@ -60,13 +66,28 @@ def plot_run(run_dir: Path, out: Path | None = None, window: int = 50, lines=Non
     return out
 
 
+def benchmark_lines(run_dir: Path, steps_per_episode: int) -> dict:
+    """Reference lines (per episode) from a run's ``benchmarks.json``, if it has one."""
+    path = Path(run_dir) / "benchmarks.json"
+    if not path.exists():
+        return {}
+    bench = json.loads(path.read_text())
+    lines = {"relaxed optimum (paper)": bench["relaxed_interference_free_per_step"]}
+    if bench.get("exact_lattice_per_step") is not None:
+        lines["exact lattice optimum"] = bench["exact_lattice_per_step"]
+    return {k: v * steps_per_episode for k, v in lines.items()}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
     p.add_argument("--out", type=Path)
     p.add_argument("--window", type=int, default=50)
     args = p.parse_args(argv)
-    print(plot_run(args.run_dir, args.out, args.window))
+    manifest = json.loads((args.run_dir / "manifest.json").read_text())
+    length = manifest["config"]["env"]["episode_length"]
+    lines = benchmark_lines(args.run_dir, length)
+    print(plot_run(args.run_dir, args.out, args.window, lines))
 
 
 if __name__ == "__main__":

@@ -154,14 +154,9 @@ def main(argv=None) -> dict:
     summary["wall_s"] = time.perf_counter() - t0
     if not args.no_plot:
         try:
-            from figures.figure1 import plot_run
+            from figures.figure1 import benchmark_lines, plot_run
 
-            length = config.steps_per_episode
-            lines = {
-                "relaxed optimum (paper)": bench["relaxed_interference_free_per_step"] * length
-            }
-            if bench["exact_lattice_per_step"] is not None:
-                lines["exact lattice optimum"] = bench["exact_lattice_per_step"] * length
+            lines = benchmark_lines(run_dir, config.steps_per_episode)
             summary["figure"] = str(plot_run(run_dir, lines=lines))
         except ImportError as err:  # matplotlib is the [figures] extra
             summary["figure"] = f"skipped: {err}"
