@@ -80,3 +80,27 @@ def test_exact_optimum_refuses_an_infeasible_enumeration():
     cfg = jaxuav.EnvConfig(num_users=4, num_pilots=6)
     with pytest.raises(ValueError, match="max_enumeration"):
         optimum.exact_lattice_optimum(jaxuav.default_params(cfg, jax.random.key(0)), cfg)
+
+
+@pytest.fixture(scope="module")
+def r2_problem():
+    cfg = jaxuav.EnvConfig()
+    params = jaxuav.make_params(cfg, R2_USERS)
+    return cfg, params, optimum.relaxed_optimum(params, cfg)["interference_free_per_step"]
+
+
+def test_best_response_reaches_the_exact_optimum_on_r2(r2_problem):
+    cfg, params, bound = r2_problem
+    result = optimum.best_response(params, cfg, jax.random.key(0), num_starts=2)
+    assert result["team_reward"] == pytest.approx(37.308101, rel=4e-6)
+    assert all(v <= bound for v in result["per_start"])
+    assert sorted(map(tuple, result["uav_xy_m"])) == sorted(map(tuple, R2_USERS))
+
+
+def test_gradient_ascent_is_feasible_and_near_optimal_on_r2(r2_problem):
+    cfg, params, bound = r2_problem
+    result = optimum.gradient_ascent(params, cfg, jax.random.key(0), num_starts=4)
+    assert 0.97 * 37.308101 <= result["team_reward"] <= bound
+    assert result["continuous_team_reward"] <= bound
+    level = result["power_level"]
+    assert level.shape == (2, 2) and level.min() >= 0 and level.max() <= cfg.num_power_levels
