@@ -322,3 +322,17 @@ def test_target_network_syncs_on_schedule(unit, every):
             carry.target_params["params"]["output"]["bias"],
             carry.params["params"]["output"]["bias"],
         )
+
+
+@pytest.mark.slow
+def test_quick_preset_reaches_a_stated_fraction_of_the_exact_optimum(tmp_path):
+    """2 drones x 2 users x 2 pilots, quick preset (about 4 min): greedy >= 85 % of exact."""
+    from jaxuav import optimum
+    from train.dqn import make_env
+
+    cfg = preset("quick")
+    driver.run(cfg, tmp_path / "quick", num_seeds=2, progress=False)
+    _, env_params = make_env(cfg)
+    exact = optimum.exact_lattice_optimum(env_params, cfg.env)["team_reward"]
+    greedy = np.asarray(evaluate(tmp_path / "quick")["greedy_mean_reward_per_step_per_seed"])
+    assert np.all(greedy >= 0.85 * exact), greedy / exact
