@@ -147,6 +147,17 @@ def relaxed_optimum(params: EnvParams, cfg: EnvConfig, grid_step_m: float = 0.5)
     }
 
 
+def _team_reward(cell: jax.Array, level: jax.Array, params: EnvParams, cfg: EnvConfig):
+    """The environment's team reward for drones at lattice ``cell [A, 2]`` and ``level [G, W]``."""
+    state = EnvState(
+        uav_cell=cell,
+        power_level=level,
+        cursor=jnp.zeros((cfg.num_uavs, 2), jnp.int32),
+        time=jnp.zeros((), jnp.int32),
+    )
+    return network_reward(state, params, cfg)["team_reward"]
+
+
 def exact_lattice_optimum(
     params: EnvParams,
     cfg: EnvConfig,
@@ -190,13 +201,7 @@ def exact_lattice_optimum(
         return jnp.stack([cell % side, cell // side], axis=-1).astype(jnp.int32)
 
     def reward(cell, level):
-        state = EnvState(
-            uav_cell=cell,
-            power_level=level,
-            cursor=jnp.zeros((cfg.num_uavs, 2), jnp.int32),
-            time=jnp.zeros((), jnp.int32),
-        )
-        return network_reward(state, params, cfg)["team_reward"]
+        return _team_reward(cell, level, params, cfg)
 
     level_table = jnp.asarray(levels)
 
@@ -230,17 +235,7 @@ def exact_lattice_optimum(
 
 def _reward_fn(params: EnvParams, cfg: EnvConfig):
     """Jitted team reward of a batch of (cells [B, A, 2], levels [B, G, W])."""
-
-    def one(cell, level):
-        state = EnvState(
-            uav_cell=cell,
-            power_level=level,
-            cursor=jnp.zeros((cfg.num_uavs, 2), jnp.int32),
-            time=jnp.zeros((), jnp.int32),
-        )
-        return network_reward(state, params, cfg)["team_reward"]
-
-    return jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(lambda cell, level: _team_reward(cell, level, params, cfg)))
 
 
 def best_response(
