@@ -8,10 +8,11 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from jaxuav import optimum
-from train import driver, io
+from train import driver, io, sharding
 from train.config import PRESETS, preset
 from train.dqn import make_env
 
@@ -41,7 +42,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, help="continue the run in this directory")
     p.add_argument("--no-plot", action="store_true", help="skip the learning-curve figure")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--stop-after-chunks",
+        type=int,
+        help="stop (checkpointed, resumable) after this many chunks of this invocation",
+    )
+    place = p.add_argument_group("placement (the numbers do not depend on it)")
+    place.add_argument(
+        "--devices",
+        help="shard the seeds over 'all' devices (of every process) or the first N",
+    )
+    place.add_argument("--coordinator", help="host:port of process 0 for a multi-process run")
+    place.add_argument("--num-processes", type=int, help="processes in a multi-process run")
+    place.add_argument("--process-id", type=int, help="this process, 0 .. num_processes - 1")
     return p
+
+
+def _start_processes(args) -> None:
+    """``jax.distributed.initialize`` from the flags (or SLURM's variables, see README)."""
+    given = [args.coordinator, args.num_processes, args.process_id]
+    if all(v is None for v in given):
+        return
+    if any(v is None for v in given):
+        sys.exit("error: --coordinator, --num-processes and --process-id go together")
+    try:
+        sharding.initialize(args.coordinator, args.num_processes, args.process_id)
+    except ValueError as err:
+        sys.exit(f"error: {err}")
+    if args.devices is None:
+        args.devices = "all"
 
 
 def _given(**flags):
@@ -131,10 +160,21 @@ def summarise(run_dir: Path, metrics: dict, steps_per_episode: int, bench: dict)
 def main(argv=None) -> dict:
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
+    _start_processes(args)
+    try:
+        mesh = sharding.seed_mesh(args.devices)
+    except ValueError as err:
+        sys.exit(f"error: {err}")
+    stop = args.stop_after_chunks
+    if stop is not None and stop < 1:
+        sys.exit(f"error: stop_after_chunks={stop} is out of range: allowed an integer >= 1")
     if args.resume is not None:
         config, _ = driver.load_run(args.resume)
         run_dir = args.resume
-        carry, metrics = driver.resume(run_dir, progress=not args.no_progress)
+        try:
+            carry, metrics = driver.resume(run_dir, not args.no_progress, stop, mesh)
+        except ValueError as err:
+            sys.exit(f"error: {err}")
     else:
         try:
             config = config_from_args(args)
@@ -144,10 +184,19 @@ def main(argv=None) -> dict:
         run_dir = args.out / name
         try:
             carry, metrics = driver.run(
-                config, run_dir, args.seeds, args.seed, args.overwrite, not args.no_progress
+                config,
+                run_dir,
+                args.seeds,
+                args.seed,
+                args.overwrite,
+                not args.no_progress,
+                stop,
+                mesh,
             )
-        except FileExistsError as err:
+        except (FileExistsError, ValueError) as err:
             sys.exit(f"error: {err}")
+    if not sharding.is_writer():
+        return {"run_dir": str(run_dir), "process_id": jax.process_index()}
     bench = benchmarks(config)
     io.atomic_write_json(Path(run_dir) / "benchmarks.json", bench)
     summary = summarise(run_dir, metrics, config.steps_per_episode, bench)

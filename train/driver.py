@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import io
+from train import io, sharding
 from train.config import DQNConfig
 from train.dqn import make_chunk, seed_keys
 
@@ -56,22 +56,68 @@ def _chunk_size(config: DQNConfig) -> int:
     return chunk
 
 
-def compiled_chunk(config: DQNConfig):
-    """``(init_seeds(keys) -> carry, chunk(carry) -> (carry, metrics))``, vmapped and jitted."""
+def compiled_chunk(config: DQNConfig, mesh=None):
+    """``(init_seeds(keys) -> carry, chunk(carry, first) -> (carry, metrics))``, vmapped, jitted.
+
+    With a ``mesh`` (:func:`train.sharding.seed_mesh`) the seed axis of the carry and
+    the metrics is sharded over its devices and every device runs the same compiled
+    chunk on its own seeds (:func:`train.sharding.per_device`); the numbers do not change.
+    """
     init, run = make_chunk(config)
     chunk = _chunk_size(config)
-    jitted_init = jax.jit(jax.vmap(init))
+
+    def init_from_key_data(key_data):
+        return init(jax.random.wrap_key_data(key_data))
+
+    def run_chunk(carry, first):
+        return run(carry, chunk, first)
+
+    jitted_init = jax.jit(jax.vmap(init_from_key_data))
+    # The carry is donated: each chunk updates weights, moments and memories in place.
+    jitted_run = jax.jit(jax.vmap(run_chunk, in_axes=(0, None)), donate_argnums=0)
 
     def init_seeds(keys):
+        key_data = jax.random.key_data(keys)
+        if mesh is None:
+            carry = jitted_init(key_data)
+        else:
+            carry = sharding.per_device(
+                jitted_init, mesh, sharding.place(np.asarray(key_data), mesh)
+            )
         # Fresh buffers per leaf: jit may return target_params and params as one buffer,
         # which a donating call would then be handed twice.
-        return jax.tree.map(jnp.copy, jitted_init(keys))
+        return jax.tree.map(jnp.copy, carry)
 
-    # The carry is donated: each chunk updates weights, moments and memories in place.
-    run_seeds = jax.jit(
-        jax.vmap(lambda c, first: run(c, chunk, first), in_axes=(0, None)), donate_argnums=0
-    )
+    if mesh is None:
+        return init_seeds, jitted_run
+
+    def run_seeds(carry, first):
+        return sharding.per_device(_at_least_two_seeds(jitted_run), mesh, carry, first)
+
     return init_seeds, run_seeds
+
+
+def _at_least_two_seeds(fn):
+    """``fn`` on a seed batch, run on a duplicated batch when it holds one seed.
+
+    XLA drops a vmapped axis of size 1 and then lowers the network's dots through
+    another kernel, whose last bits differ; with two copies a device holding one
+    seed computes exactly what the unsharded run computes for it.
+    """
+
+    def padded(tree, *args):
+        if jax.tree.leaves(tree)[0].shape[0] != 1:
+            return fn(tree, *args)
+        doubled = jax.tree.map(lambda x: jnp.concatenate([x, x]), tree)
+        return jax.tree.map(lambda x: x[:1], fn(doubled, *args))
+
+    return padded
+
+
+def carry_template(config: DQNConfig, num_seeds: int):
+    """Shapes and dtypes of a run's carry (nothing is computed)."""
+    init, _ = make_chunk(config)
+    return jax.eval_shape(jax.vmap(init), seed_keys(0, num_seeds))
 
 
 def write_manifest(run_dir: Path, config: DQNConfig, base_seed: int, num_seeds: int, **extra):
@@ -86,15 +132,15 @@ def write_manifest(run_dir: Path, config: DQNConfig, base_seed: int, num_seeds: 
     return manifest
 
 
-def _train_loop(config, run_dir, carry, metrics, manifest, run_seeds, progress, stop_after):
+def _train_loop(config, run_dir, carry, done, metrics, manifest, run_seeds, progress, stop_after):
     chunk = _chunk_size(config)
-    done = int(np.asarray(carry.episode)[0])
+    writer = sharding.is_writer()
     chunks_run = 0
     while done < config.num_episodes:
         if stop_after is not None and chunks_run >= stop_after:
             break
-        carry, new = run_seeds(carry, jnp.int32(done))
-        new = jax.tree.map(np.asarray, new)
+        carry, new = run_seeds(carry, np.int32(done))
+        new = sharding.to_host(new)
         metrics = (
             new
             if metrics is None
@@ -102,17 +148,20 @@ def _train_loop(config, run_dir, carry, metrics, manifest, run_seeds, progress, 
         )
         done += chunk
         chunks_run += 1
-        io.atomic_write_npz(run_dir / "metrics.npz", metrics)
-        io.atomic_write_npz(run_dir / "checkpoint.npz", io.tree_to_arrays(carry))
-        manifest["episodes_done"] = done
-        io.atomic_write_json(run_dir / "manifest.json", manifest)
+        checkpoint = io.tree_to_arrays(sharding.to_host(carry))
+        if writer:
+            io.atomic_write_npz(run_dir / "metrics.npz", metrics)
+            io.atomic_write_npz(run_dir / "checkpoint.npz", checkpoint)
+            manifest["episodes_done"] = done
+            io.atomic_write_json(run_dir / "manifest.json", manifest)
         if progress is not None:
             progress.update(done, float(np.mean(new["episode_reward"][:, -chunk:, 0])))
     if done >= config.num_episodes:
-        params = jax.tree.map(np.asarray, carry.params)
-        io.atomic_write_bytes(run_dir / "params.msgpack", flax.serialization.to_bytes(params))
-        manifest["finished"] = True
-        io.atomic_write_json(run_dir / "manifest.json", manifest)
+        params = sharding.to_host(carry.params)
+        if writer:
+            io.atomic_write_bytes(run_dir / "params.msgpack", flax.serialization.to_bytes(params))
+            manifest["finished"] = True
+            io.atomic_write_json(run_dir / "manifest.json", manifest)
     return carry, metrics
 
 
@@ -124,14 +173,34 @@ def run(
     overwrite: bool = False,
     progress: bool = True,
     stop_after_chunks: int | None = None,
+    mesh=None,
 ):
-    """Train from scratch into a new ``run_dir``; returns ``(carry, metrics)``."""
-    run_dir = io.create_run_dir(Path(run_dir), overwrite)
-    manifest = write_manifest(run_dir, config, base_seed, num_seeds, episodes_done=0)
-    init_seeds, run_seeds = compiled_chunk(config)
+    """Train from scratch into a new ``run_dir``; returns ``(carry, metrics)``.
+
+    ``mesh`` shards the seeds over devices (and processes); only process 0 writes.
+    """
+    sharding.check_seeds(num_seeds, mesh)
+    run_dir = Path(run_dir)
+    placement = _placement(mesh)
+    if sharding.is_writer():
+        io.create_run_dir(run_dir, overwrite)
+        manifest = write_manifest(
+            run_dir, config, base_seed, num_seeds, episodes_done=0, placement=placement
+        )
+    else:
+        manifest = {}
+    init_seeds, run_seeds = compiled_chunk(config, mesh)
     carry = init_seeds(seed_keys(base_seed, num_seeds))
-    bar = Progress(config.num_episodes) if progress else None
-    return _train_loop(config, run_dir, carry, None, manifest, run_seeds, bar, stop_after_chunks)
+    bar = Progress(config.num_episodes) if progress and sharding.is_writer() else None
+    return _train_loop(config, run_dir, carry, 0, None, manifest, run_seeds, bar, stop_after_chunks)
+
+
+def _placement(mesh) -> dict:
+    # Where the run was computed; the numbers do not depend on it.
+    return {
+        "devices": 1 if mesh is None else int(mesh.size),
+        "processes": jax.process_count(),
+    }
 
 
 def load_run(run_dir: Path) -> tuple[DQNConfig, dict]:
@@ -139,20 +208,30 @@ def load_run(run_dir: Path) -> tuple[DQNConfig, dict]:
     return DQNConfig.from_dict(manifest["config"]), manifest
 
 
-def resume(run_dir: Path, progress: bool = True, stop_after_chunks: int | None = None):
-    """Continue a run from its last checkpoint; returns ``(carry, metrics)``."""
+def resume(run_dir: Path, progress: bool = True, stop_after_chunks: int | None = None, mesh=None):
+    """Continue a run from its last checkpoint; returns ``(carry, metrics)``.
+
+    Every process reads the run directory, so across hosts it must be on a shared
+    filesystem. ``mesh`` may differ from the one the run started with.
+    """
     run_dir = Path(run_dir)
     config, manifest = load_run(run_dir)
-    init_seeds, run_seeds = compiled_chunk(config)
-    keys = seed_keys(manifest["base_seed"], manifest["num_seeds"])
-    template = jax.eval_shape(init_seeds, keys)
+    sharding.check_seeds(manifest["num_seeds"], mesh)
+    init_seeds, run_seeds = compiled_chunk(config, mesh)
     checkpoint = run_dir / "checkpoint.npz"
     if checkpoint.exists():
-        carry = io.arrays_to_tree(template, io.load_npz(checkpoint))
-        done = int(np.asarray(carry.episode)[0])
+        template = carry_template(config, manifest["num_seeds"])
+        host_carry = io.arrays_to_tree(template, io.load_npz(checkpoint))
+        done = int(np.asarray(host_carry.episode)[0])
+        carry = sharding.place(host_carry, mesh)
         # metrics.npz is written before checkpoint.npz, so it may hold one chunk more.
         metrics = {k: v[:, :done] for k, v in io.load_npz(run_dir / "metrics.npz").items()}
     else:  # killed before the first chunk finished: start over
-        carry, metrics, done = init_seeds(keys), None, 0
-    bar = Progress(config.num_episodes, done) if progress else None
-    return _train_loop(config, run_dir, carry, metrics, manifest, run_seeds, bar, stop_after_chunks)
+        carry = init_seeds(seed_keys(manifest["base_seed"], manifest["num_seeds"]))
+        metrics, done = None, 0
+    manifest["placement"] = _placement(mesh)
+    writer = sharding.is_writer()
+    bar = Progress(config.num_episodes, done) if progress and writer else None
+    return _train_loop(
+        config, run_dir, carry, done, metrics, manifest, run_seeds, bar, stop_after_chunks
+    )

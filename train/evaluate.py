@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from train import driver, io
-from train.dqn import make_env, make_network, seed_keys
+from train.dqn import make_env, make_network
 
 
 def greedy_rollout(config, env, env_params, params, key, num_episodes: int = 1):
@@ -39,8 +39,7 @@ def greedy_rollout(config, env, env_params, params, key, num_episodes: int = 1):
 
 def load_params(run_dir: Path):
     config, manifest = driver.load_run(run_dir)
-    init_seeds, _ = driver.compiled_chunk(config)
-    template = jax.eval_shape(init_seeds, seed_keys(manifest["base_seed"], manifest["num_seeds"]))
+    template = driver.carry_template(config, manifest["num_seeds"])
     if (run_dir / "params.msgpack").exists():
         params_template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), template.params)
         params = flax.serialization.from_bytes(

@@ -1,0 +1,153 @@
+"""Seeds sharded over host devices and over processes give the unsharded run's numbers, bit for bit.
+
+Device counts are fixed when jax starts, so each check runs in a fresh subprocess
+(``--xla_force_host_platform_device_count=2``, or two ``jax.distributed`` processes
+on 127.0.0.1).
+"""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from train import sharding
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _env(**extra):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    env.pop("XLA_FLAGS", None)
+    env.update(extra)
+    return env
+
+
+TWO_DEVICES = textwrap.dedent(
+    """
+    import json, sys
+    import jax, numpy as np
+    from train import driver, io, sharding
+    from train.config import preset
+
+    out = sys.argv[1]
+    assert jax.device_count() == 2, jax.devices()
+    cfg = preset("tiny", num_episodes=6, chunk_episodes=3)
+    mesh = sharding.seed_mesh("all")
+    report = {}
+    for seeds in (4, 2):  # two seeds per device, then one
+        plain_carry, plain = driver.run(cfg, f"{out}/plain{seeds}", seeds, progress=False)
+        carry, metrics = driver.run(cfg, f"{out}/shard{seeds}", seeds, progress=False, mesh=mesh)
+        report[f"devices_{seeds}"] = sorted(
+            d.id for d in carry.params["params"]["input"]["kernel"].sharding.device_set
+        )
+        a = io.tree_to_arrays(sharding.to_host(plain_carry))
+        b = io.tree_to_arrays(sharding.to_host(carry))
+        report[f"carry_equal_{seeds}"] = all(np.array_equal(a[k], b[k]) for k in a)
+        report[f"metrics_equal_{seeds}"] = all(np.array_equal(plain[k], metrics[k]) for k in plain)
+    # Start sharded, stop after one chunk, resume unsharded: still the same run.
+    driver.run(cfg, f"{out}/switch", 4, progress=False, mesh=mesh, stop_after_chunks=1)
+    resumed = driver.resume(f"{out}/switch", progress=False)[1]
+    plain = io.load_npz(f"{out}/plain4/metrics.npz")
+    report["resume_equal"] = all(np.array_equal(plain[k], resumed[k]) for k in plain)
+    print(json.dumps(report))
+    """
+)
+
+
+def test_two_host_devices_give_the_unsharded_numbers(tmp_path):
+    env = _env(XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    proc = subprocess.run(
+        [sys.executable, "-c", TWO_DEVICES, str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["devices_4"] == report["devices_2"] == [0, 1]
+    assert {k: v for k, v in report.items() if not k.startswith("devices")} == {
+        "carry_equal_4": True,
+        "metrics_equal_4": True,
+        "carry_equal_2": True,
+        "metrics_equal_2": True,
+        "resume_equal": True,
+    }
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_write_one_run_with_the_single_process_numbers(tmp_path):
+    common = [sys.executable, "-m", "train.dqn", "--preset", "tiny", "--seeds", "2"]
+    common += ["--episodes", "6", "--chunk-episodes", "3", "--out", str(tmp_path)]
+    common += ["--no-plot", "--no-progress"]
+    address = f"127.0.0.1:{_free_port()}"
+    procs = [
+        subprocess.Popen(
+            [*common, "--name", "multi", "--coordinator", address, "--num-processes", "2"]
+            + ["--process-id", str(i)],
+            env=_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        for i in range(2)
+    ]
+    outputs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outputs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    single = subprocess.run(
+        [*common, "--name", "single"], env=_env(), capture_output=True, text=True, cwd=ROOT
+    )
+    assert single.returncode == 0, single.stderr[-3000:]
+    manifest = json.loads((tmp_path / "multi" / "manifest.json").read_text())
+    assert manifest["placement"] == {"devices": 2, "processes": 2}
+    assert manifest["finished"]
+    for name in ("metrics.npz", "checkpoint.npz"):
+        multi = np.load(tmp_path / "multi" / name)
+        alone = np.load(tmp_path / "single" / name)
+        assert multi.files == alone.files
+        for k in multi.files:
+            np.testing.assert_array_equal(multi[k], alone[k], err_msg=f"{name}:{k}")
+    # Process 1 computed half the seeds but wrote nothing of its own.
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["multi", "single"]
+
+
+def test_placement_errors_name_the_field_and_the_range():
+    mesh = sharding.seed_mesh(1)
+    assert mesh.size == 1
+    with pytest.raises(ValueError, match=r"devices=5 is out of range: allowed 'all' or 1\.\.1"):
+        sharding.seed_mesh(5)
+
+    class TwoDevices:
+        size = 2
+
+    with pytest.raises(ValueError, match="seeds=3 is out of range: allowed a multiple of the 2"):
+        sharding.check_seeds(3, TwoDevices())
+    with pytest.raises(ValueError, match=r"process_id=2 is out of range: allowed \[0, 1\]"):
+        sharding.initialize("127.0.0.1:1234", 2, 2)
+    with pytest.raises(ValueError, match="coordinator_address"):
+        sharding.initialize("localhost", 2, 0)
+
+
+def test_cli_refuses_partial_process_flags(tmp_path):
+    from train.cli import main
+
+    with pytest.raises(SystemExit, match="go together"):
+        main(["--preset", "tiny", "--coordinator", "127.0.0.1:1", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="devices=9 is out of range"):
+        main(["--preset", "tiny", "--devices", "9", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="stop_after_chunks=0 is out of range"):
+        main(["--preset", "tiny", "--stop-after-chunks", "0", "--out", str(tmp_path)])
+    assert not any(tmp_path.iterdir())  # refused before a run directory was made
