@@ -1,0 +1,60 @@
+"""``python -m train.sweep``: vmapped params axes equal per-point runs; bounds are ordered."""
+
+import numpy as np
+import pytest
+
+from train import sweep
+
+
+def _args(tmp_path, *extra):
+    base = ["--preset", "tiny", "--episodes", "8", "--seeds", "2", "--out", str(tmp_path)]
+    return sweep.build_parser().parse_args([*base, *extra])
+
+
+def test_params_axis_in_one_program_equals_each_point_alone(tmp_path):
+    args = _args(tmp_path, "--axis", "antennas", "--values", "10", "100")
+    points = sweep.build_points(args)
+    together = sweep.train_and_play(points, num_seeds=2, base_seed=0)
+    alone = np.concatenate([sweep.train_and_play([p], 2, 0) for p in points])
+    np.testing.assert_allclose(together, alone, rtol=1e-6)
+    assert together.shape == (2, 2) and np.all(np.isfinite(together))
+
+
+def test_sweep_writes_csv_and_figure_with_ordered_bounds(tmp_path):
+    rows = sweep.main(
+        ["--preset", "tiny", "--episodes", "8", "--seeds", "2", "--out", str(tmp_path)]
+        + ["--axis", "users", "--values", "1", "2", "--name", "users"]
+    )
+    out = tmp_path / "users"
+    assert (out / "sweep.png").stat().st_size > 0 and (out / "sweep.json").exists()
+    table = sweep.read_csv(out / "sweep.csv")
+    assert [r["num_users"] for r in table] == [1.0, 2.0]
+    for row, written in zip(rows, table, strict=True):
+        bound = row["relaxed_interference_free"]
+        exact = row["exact_lattice"]
+        assert exact is not None  # tiny sizes enumerate
+        np.testing.assert_allclose(written["exact_lattice"], exact, rtol=1e-6)
+        # Upper bound >= exact optimum >= every feasible policy's value.
+        assert bound >= exact - 1e-4
+        for name in ("best_response", "gradient_ascent", "dqn_greedy_max"):
+            assert row[name] <= exact + 1e-4, name
+        assert row["dqn_greedy_min"] <= row["dqn_greedy_mean"] <= row["dqn_greedy_max"]
+    with pytest.raises(SystemExit, match="already exists"):
+        sweep.main(
+            ["--preset", "tiny", "--out", str(tmp_path), "--axis", "users"]
+            + ["--values", "1", "--name", "users"]
+        )
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--axis", "pilots", "--values", "1.5"], "pilots=1.5 is out of range"),
+        (["--axis", "antennas", "--values", "1"], "num_antennas=1.0 is out of range"),
+        (["--axis", "noise_w", "--values", "-1"], "noise_w"),
+    ],
+)
+def test_bad_sweep_values_are_refused_before_any_work(tmp_path, extra, message):
+    with pytest.raises(SystemExit, match=message):
+        sweep.main(["--preset", "tiny", "--out", str(tmp_path), *extra])
+    assert not any(tmp_path.iterdir())
