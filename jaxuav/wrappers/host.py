@@ -51,7 +51,15 @@ class HostEnv:
         validate_params(params, cfg)
         self.cfg, self.params = cfg, params
         self._reset = jax.jit(functools.partial(reset_env, cfg=cfg))
-        self._step = jax.jit(functools.partial(step_env, cfg=cfg))
+
+        def advance(key, state, actions, params):
+            # One compiled call and one host transfer per step: the key split, the
+            # step, and only the info entries the adapters hand on.
+            key, key_step = jax.random.split(key)
+            obs, state, reward, _, info = step_env(key_step, state, actions, params, cfg)
+            return key, state, (obs, reward, state.time, {k: info[k] for k in INFO_KEYS})
+
+        self._advance = jax.jit(advance)
         self._association = jax.jit(
             lambda state, params: network_reward(state, params, cfg)["association"]
         )
@@ -83,11 +91,9 @@ class HostEnv:
         if self.state is None:
             raise RuntimeError("step() called before reset()")
         actions = self.check_actions(actions)
-        self._key, key = jax.random.split(self._key)
-        obs, self.state, reward, _, info = self._step(key, self.state, actions, self.params)
-        truncated = int(self.state.time) >= self.cfg.episode_length
-        info = {k: np.asarray(info[k]) for k in INFO_KEYS}
-        return np.asarray(obs), np.asarray(reward), truncated, info
+        self._key, self.state, out = self._advance(self._key, self.state, actions, self.params)
+        obs, reward, time, info = jax.device_get(out)
+        return obs, reward, int(time) >= self.cfg.episode_length, info
 
     def render(self, size: int = 400) -> np.ndarray:
         """``[size, size, 3]`` uint8 picture of the current state (see :mod:`jaxuav.render`)."""
