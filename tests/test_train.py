@@ -20,6 +20,7 @@ from train import cli, driver, replay
 from train.config import DQNConfig, preset
 from train.dqn import epsilon, make_chunk, make_train, seed_keys
 from train.evaluate import evaluate
+from train.evaluate import main as evaluate_main
 from train.network import OneHotDense
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -188,6 +189,19 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path):
     cli.main(argv + ["--overwrite", "--no-plot"])
     result = evaluate(run_dir)
     assert len(result["greedy_mean_reward_per_step_per_seed"]) == 2
+    # ε-greedy play: ε = 0 is the greedy result, ε = 1 a random walk (another result).
+    same = evaluate(run_dir, epsilon=0.0)["greedy_mean_reward_per_step_per_seed"]
+    assert same == result["greedy_mean_reward_per_step_per_seed"]
+    random_walk = evaluate(run_dir, epsilon=1.0)["greedy_mean_reward_per_step_per_seed"]
+    assert random_walk != result["greedy_mean_reward_per_step_per_seed"]
+    projected = evaluate_main([str(run_dir), "--epsilon-at-episode", "50000"])
+    config = DQNConfig.from_dict(json.loads((run_dir / "manifest.json").read_text())["config"])
+    expected = config.eps_end + (config.eps_start - config.eps_end) * np.exp(
+        -config.eps_decay * 50000 * config.steps_per_episode
+    )
+    assert projected["epsilon"] == pytest.approx(expected, rel=1e-5)
+    with pytest.raises(SystemExit, match="epsilon=2.0 is out of range"):
+        evaluate_main([str(run_dir), "--epsilon", "2"])
 
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):

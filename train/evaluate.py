@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import flax.serialization
@@ -17,19 +18,29 @@ import jax.numpy as jnp
 import numpy as np
 
 from train import driver, io
+from train.dqn import epsilon as dqn_epsilon
 from train.dqn import make_env, make_network
 
 
-def greedy_rollout(config, env, env_params, params, key, num_episodes: int = 1):
-    """One seed's greedy play: per-step team reward ``[episodes * length]`` and final info."""
+def greedy_rollout(config, env, env_params, params, key, num_episodes: int = 1, epsilon=0.0):
+    """One seed's play: per-step team reward ``[episodes * length]`` and final info.
+
+    Greedy by default; ``epsilon > 0`` plays ε-greedy with a fixed ε (the training
+    schedule's value at some episode), which is how a policy's moving average at that
+    episode is projected without training further.
+    """
     network = make_network(config, env)
     obs, state = env.reset(key, env_params)
 
     def body(carry, key_t):
         obs, state = carry
+        key_step, key_explore, key_random = jax.random.split(key_t, 3)
         q = jax.vmap(network.apply)(params, obs)
         action = jnp.argmax(q, axis=-1).astype(jnp.int32)
-        obs, state, reward, _, _, info = env.step(key_t, state, action, env_params)
+        explore = jax.random.uniform(key_explore, action.shape) < epsilon
+        random_action = jax.random.randint(key_random, action.shape, 0, env.num_actions)
+        action = jnp.where(explore, random_action.astype(jnp.int32), action)
+        obs, state, reward, _, _, info = env.step(key_step, state, action, env_params)
         return (obs, state), (info["team_reward"], info["uav_xy_m"], info["power_w"])
 
     steps = num_episodes * config.steps_per_episode
@@ -50,18 +61,19 @@ def load_params(run_dir: Path):
     return config, manifest, params
 
 
-def evaluate(run_dir: Path, num_episodes: int = 1) -> dict:
+def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict:
     run_dir = Path(run_dir)
     config, manifest, params = load_params(run_dir)
     keys = jax.random.split(jax.random.key(12345), manifest["num_seeds"])
     env, env_params = make_env(config)
     rollout = jax.jit(
-        jax.vmap(lambda p, k: greedy_rollout(config, env, env_params, p, k, num_episodes))
+        jax.vmap(lambda p, k: greedy_rollout(config, env, env_params, p, k, num_episodes, epsilon))
     )
     team, xy, power = rollout(params, keys)
     return {
         "run_dir": str(run_dir),
         "episodes": num_episodes,
+        "epsilon": epsilon,
         "greedy_mean_reward_per_step_per_seed": np.asarray(team.mean(axis=1)).tolist(),
         "greedy_final_reward_per_step_per_seed": np.asarray(team[:, -1]).tolist(),
         "final_uav_xy_m": np.asarray(xy).tolist(),
@@ -73,8 +85,26 @@ def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
     p.add_argument("--episodes", type=int, default=1)
+    p.add_argument(
+        "--epsilon",
+        type=float,
+        default=0.0,
+        help="play ε-greedy with this fixed ε (0: greedy); --epsilon-at-episode sets it",
+    )
+    p.add_argument(
+        "--epsilon-at-episode",
+        type=int,
+        help="use the run's own ε schedule at this episode (e.g. 50000 for a projection)",
+    )
     args = p.parse_args(argv)
-    result = evaluate(args.run_dir, args.episodes)
+    epsilon = args.epsilon
+    if args.epsilon_at_episode is not None:
+        config, _ = driver.load_run(args.run_dir)
+        step = args.epsilon_at_episode * config.steps_per_episode
+        epsilon = float(dqn_epsilon(config, jnp.asarray(step, jnp.float32)))
+    if not 0.0 <= epsilon <= 1.0:
+        sys.exit(f"error: epsilon={epsilon} is out of range: allowed [0, 1]")
+    result = evaluate(args.run_dir, args.episodes, epsilon)
     print(json.dumps(result))
     return result
 
