@@ -22,11 +22,13 @@ import numpy as np  # noqa: E402
 
 from train.sweep import read_csv  # noqa: E402
 
+# (column, label, line style, width): the exact optimum is drawn wide and underneath,
+# so that the heuristics that reach it stay visible on top of it.
 SERIES = (
-    ("relaxed_full_eq4", "relaxed positions, full eq. (4)", ":"),
-    ("exact_lattice", "exact lattice optimum", "-"),
-    ("best_response", "best response", "--"),
-    ("gradient_ascent", "gradient ascent", "-."),
+    ("exact_lattice", "exact lattice optimum", "-", 5.0),
+    ("relaxed_full_eq4", "relaxed positions, full eq. (4)", ":", 1.5),
+    ("best_response", "best response", "--", 1.5),
+    ("gradient_ascent", "gradient ascent", "-.", 1.5),
 )
 
 
@@ -42,10 +44,10 @@ def plot_sweep(csv_path: Path, out: Path | None = None) -> Path:
         )
         x = np.array([r["value"] for r in panel])
         bound = np.array([r["relaxed_interference_free"] for r in panel])
-        for key, label, style in SERIES:
+        for key, label, style, width in SERIES:
             y = np.array([np.nan if r[key] is None else r[key] for r in panel]) / bound
             if np.isfinite(y).any():
-                ax.plot(x, y, style, marker="o", label=label)
+                ax.plot(x, y, style, lw=width, marker="o", label=label, alpha=0.9)
         mean = np.array([r["dqn_greedy_mean"] for r in panel]) / bound
         low = mean - np.array([r["dqn_greedy_min"] for r in panel]) / bound
         high = np.array([r["dqn_greedy_max"] for r in panel]) / bound - mean
