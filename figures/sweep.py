@@ -62,6 +62,8 @@ def plot_sweep(csv_path: Path, out: Path | None = None) -> Path:
             label=f"DQN greedy ({episodes} episodes)",
         )
         ax.axhline(1.0, color="grey", lw=0.8)
+        if axis_name in ("noise_w", "p_max_w"):
+            ax.set_xscale("log")
         ax.set_xlabel(axis_name)
         ax.set_title(f"{num_uavs} drone{'s' if num_uavs > 1 else ''}")
         ax.grid(alpha=0.3)
