@@ -36,6 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mu-mode", choices=["error_all", "strict"])
     p.add_argument("--optimizer", choices=["adam", "sparse_adam"])
     p.add_argument("--learning-rate", type=float)
+    p.add_argument("--eps-decay", type=float, help="ε decay rate per global step (eq. 2)")
+    p.add_argument("--start", choices=["corners", "random"], help="drone start points")
     p.add_argument("--out", type=Path, default=Path("runs"), help="parent of run directories")
     p.add_argument("--name", help="run directory name (default: preset-seeds-time)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
@@ -86,6 +88,7 @@ def config_from_args(args):
         num_power_levels=args.levels,
         episode_length=args.episode_length,
         mu_mode=args.mu_mode,
+        start=args.start,
     )
     overrides = _given(
         num_episodes=args.episodes,
@@ -93,6 +96,7 @@ def config_from_args(args):
         num_antennas=args.antennas,
         optimizer=args.optimizer,
         learning_rate=args.learning_rate,
+        eps_decay=args.eps_decay,
     )
     if args.chunk_episodes is None and args.episodes is not None:
         # The preset's chunk may not divide a user-chosen episode count: use the largest
