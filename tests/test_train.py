@@ -350,3 +350,14 @@ def test_quick_preset_reaches_a_stated_fraction_of_the_exact_optimum(tmp_path):
     exact = optimum.exact_lattice_optimum(env_params, cfg.env)["team_reward"]
     greedy = np.asarray(evaluate(tmp_path / "quick")["greedy_mean_reward_per_step_per_seed"])
     assert np.all(greedy >= 0.85 * exact), greedy / exact
+
+
+def test_cli_flags_reach_the_config():
+    args = cli.build_parser().parse_args(
+        ["--preset", "quick", "--eps-decay", "1e-6", "--start", "random", "--episodes", "60"]
+    )
+    config = cli.config_from_args(args)
+    assert config.eps_decay == 1e-6 and config.env.start == "random"
+    assert config.num_episodes == 60 and 60 % config.chunk_episodes == 0
+    with pytest.raises(ValueError, match="eps_decay"):
+        cli.config_from_args(cli.build_parser().parse_args(["--eps-decay", "-1"]))
