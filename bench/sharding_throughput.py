@@ -19,18 +19,16 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def measure(devices: int, optimizer: str, seeds: int, episode_length: int, repeats: int) -> dict:
-    import jax
+    from chunk_timing import chunk_times
 
-    from train import driver, sharding
+    from train import sharding
     from train.config import preset
-    from train.dqn import seed_keys
 
     cfg = preset(
         "paper",
@@ -40,16 +38,7 @@ def measure(devices: int, optimizer: str, seeds: int, episode_length: int, repea
         env_overrides={"episode_length": episode_length},
     )
     mesh = sharding.seed_mesh(devices) if devices > 1 else None
-    init_seeds, run_seeds = driver.compiled_chunk(cfg, mesh)
-    carry = init_seeds(seed_keys(0, seeds))
-    carry, _ = run_seeds(carry, 0)  # compile and warm up
-    jax.block_until_ready(carry)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        carry, metrics = run_seeds(carry, 0)
-        jax.block_until_ready((carry, metrics))
-        times.append(time.perf_counter() - start)
+    times = chunk_times(cfg, seeds, repeats, mesh)
     return {
         "devices": devices,
         "optimizer": optimizer,

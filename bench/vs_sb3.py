@@ -68,11 +68,9 @@ def measure_sb3(steps: int, episode_length: int) -> dict:
 
 
 def measure_ours(seeds: int, episode_length: int, repeats: int) -> dict:
-    import jax
+    from chunk_timing import chunk_times
 
-    from train import driver
     from train.config import preset
-    from train.dqn import seed_keys
 
     cfg = preset(
         "paper",
@@ -80,16 +78,7 @@ def measure_ours(seeds: int, episode_length: int, repeats: int) -> dict:
         chunk_episodes=1,
         env_overrides={"num_uavs": 1, "episode_length": episode_length},
     )
-    init_seeds, run_seeds = driver.compiled_chunk(cfg)
-    carry = init_seeds(seed_keys(0, seeds))
-    carry, _ = run_seeds(carry, 0)
-    jax.block_until_ready(carry)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        carry, metrics = run_seeds(carry, 0)
-        jax.block_until_ready((carry, metrics))
-        times.append(time.perf_counter() - start)
+    times = chunk_times(cfg, seeds, repeats)
     return {"steps_per_s": seeds * episode_length / min(times), "seeds": seeds}
 
 

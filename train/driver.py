@@ -91,8 +91,10 @@ def compiled_chunk(config: DQNConfig, mesh=None):
     if mesh is None:
         return init_seeds, jitted_run
 
+    padded_run = _at_least_two_seeds(jitted_run)
+
     def run_seeds(carry, first):
-        return sharding.per_device(_at_least_two_seeds(jitted_run), mesh, carry, first)
+        return sharding.per_device(padded_run, mesh, carry, first)
 
     return init_seeds, run_seeds
 
@@ -182,7 +184,8 @@ def run(
     sharding.check_seeds(num_seeds, mesh)
     run_dir = Path(run_dir)
     placement = _placement(mesh)
-    if sharding.is_writer():
+    writer = sharding.is_writer()
+    if writer:
         io.create_run_dir(run_dir, overwrite)
         manifest = write_manifest(
             run_dir, config, base_seed, num_seeds, episodes_done=0, placement=placement
@@ -191,7 +194,7 @@ def run(
         manifest = {}
     init_seeds, run_seeds = compiled_chunk(config, mesh)
     carry = init_seeds(seed_keys(base_seed, num_seeds))
-    bar = Progress(config.num_episodes) if progress and sharding.is_writer() else None
+    bar = Progress(config.num_episodes) if progress and writer else None
     return _train_loop(config, run_dir, carry, 0, None, manifest, run_seeds, bar, stop_after_chunks)
 
 

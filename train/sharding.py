@@ -84,10 +84,6 @@ def seed_sharding(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, P(SEED_AXIS))
 
 
-def replicated(mesh: Mesh) -> NamedSharding:
-    return NamedSharding(mesh, P())
-
-
 def place(tree, mesh: Mesh | None):
     """Host arrays with a leading seed axis (the same on every process) as sharded arrays."""
     if mesh is None:
