@@ -4,26 +4,42 @@ from __future__ import annotations
 
 import time
 
+#: Timed chunks start at this Adam step count: past the lazy optimiser's bias-corrected
+#: phases (18 013 steps), where more than 99.98 % of a 50 000-episode run is spent.
+STEADY_COUNT = 20_000
+
+
+def steady_episode(config) -> int:
+    """The first episode whose Adam step count is at least :data:`STEADY_COUNT`."""
+    return -(-(STEADY_COUNT + config.batch_size - 1) // config.steps_per_episode)
+
 
 def chunk_times(config, num_seeds: int, repeats: int, mesh=None) -> list[float]:
-    """Seconds per call of the driver's compiled chunk, after one compile-and-warm-up call.
+    """Seconds per call of the driver's compiled chunk, in the run's steady state.
 
     ``config.chunk_episodes`` episodes per call; ``mesh`` shards the seeds
-    (:func:`train.sharding.seed_mesh`). Every call replays episode 0 of the schedule.
+    (:func:`train.sharding.seed_mesh`). The first call compiles, warms up and fills
+    the memory; then the Adam step count jumps to that of :func:`steady_episode`
+    (:func:`train.dqn.with_adam_count`) and the timed calls play on from there.
     """
     import jax
 
-    from train import driver
-    from train.dqn import seed_keys
+    from train import driver, sharding
+    from train.dqn import learn_count, seed_keys, with_adam_count
 
     init_seeds, run_seeds = driver.compiled_chunk(config, mesh)
     carry = init_seeds(seed_keys(0, num_seeds))
     carry, _ = run_seeds(carry, 0)  # compile and warm up
+    first = steady_episode(config)
+    count = int(learn_count(first * config.steps_per_episode, config.batch_size))
+    carry = sharding.place(with_adam_count(sharding.to_host(carry), count), mesh)
+    carry, _ = run_seeds(carry, first)  # compile the steady program and warm up
+    first += config.chunk_episodes
     jax.block_until_ready(carry)
     times = []
-    for _ in range(repeats):
+    for i in range(repeats):
         start = time.perf_counter()
-        carry, metrics = run_seeds(carry, 0)
+        carry, metrics = run_seeds(carry, first + i * config.chunk_episodes)
         jax.block_until_ready((carry, metrics))
         times.append(time.perf_counter() - start)
     return times

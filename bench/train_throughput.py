@@ -6,7 +6,9 @@ reference measured in the same run:
 
 * ``reference``: the same algorithm written the straightforward way: a dense
   ``one_hot(state) @ W1`` input layer and ``optax.adam``;
-* ``ours``: the row-gather input layer (the same function) with dense Adam;
+* ``ours``: the default optimiser ``"adam"``, the paper's Adam computed lazily and
+  exactly on the one-hot layer (:mod:`train.lazy_adam`);
+* ``ours_dense``: ``"adam_dense"``, the row-gather input layer with ``optax.adam``;
 * ``ours_sparse``: the opt-in ``sparse_adam`` (a different algorithm);
 * ``adam_floor``: no environment and no network, only one fused dense Adam pass
   (read and write weights and both moments) over the same number of parameters
@@ -17,7 +19,10 @@ reference measured in the same run:
     PJRT_NPROC=1 python bench/train_throughput.py        # one thread per process
 
 Steps/s = seeds x environment steps / best wall time of one compiled chunk
-(``--episode-length`` steps; per-step cost does not depend on it).
+(``--episode-length`` steps; per-step cost does not depend on it), timed in the steady
+state: after a warm-up episode the Adam step count jumps past the lazy optimiser's
+bias-corrected phases (``bench/chunk_timing.py``), where a 50 000-episode run spends
+more than 99.98 % of its steps.
 """
 
 from __future__ import annotations
@@ -31,16 +36,18 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS = ("reference", "ours", "ours_sparse", "adam_floor")
+VARIANTS = ("reference", "ours", "ours_dense", "ours_sparse", "adam_floor")
+OPTIMIZER = {"reference": "adam_dense", "ours": "adam", "ours_dense": "adam_dense"}
 
 
 def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> dict:
     import flax.linen as nn
     import jax
     import jax.numpy as jnp
+    from chunk_timing import steady_episode
 
     from train.config import preset
-    from train.dqn import make_chunk, seed_keys
+    from train.dqn import learn_count, make_chunk, seed_keys, steady_chunk, with_adam_count
 
     class DenseOneHotQNetwork(nn.Module):
         num_states: int
@@ -59,7 +66,7 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
         "paper",
         num_episodes=1,
         chunk_episodes=1,
-        optimizer="sparse_adam" if variant == "ours_sparse" else "adam",
+        optimizer=OPTIMIZER.get(variant, "sparse_adam"),
         env_overrides={"episode_length": episode_length},
     )
     network = None
@@ -67,17 +74,27 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
         network = DenseOneHotQNetwork(cfg.env.num_states, cfg.env.num_actions, cfg.hidden_size)
     init, run = make_chunk(cfg, network=network)
     init_seeds = jax.jit(jax.vmap(init))
-    chunk = jax.jit(jax.vmap(lambda c: run(c, 1)), donate_argnums=0)
+    first = steady_episode(cfg)
+    steady = bool(steady_chunk(cfg, first))
+
+    def chunk(steady):
+        one = lambda c, first: run(c, 1, first, steady)  # noqa: E731
+        return jax.jit(jax.vmap(one, in_axes=(0, None)), donate_argnums=0)
+
     carry = jax.tree.map(jnp.copy, init_seeds(seed_keys(0, seeds)))  # distinct, donatable
+    carry, _ = chunk(False)(carry, jnp.int32(0))  # fills the memory past one batch
+    count = int(learn_count(first * episode_length, cfg.batch_size))
+    carry = jax.tree.map(jnp.copy, with_adam_count(carry, count))
     t0 = time.perf_counter()
-    compiled = chunk.lower(carry).compile()
+    compiled = chunk(steady).lower(carry, jnp.int32(first)).compile()
     compile_s = time.perf_counter() - t0
-    carry, _ = compiled(carry)  # warm-up, and past the first steps without a full batch
+    carry, _ = compiled(carry, jnp.int32(first))  # warm-up
+    first += 1
     jax.block_until_ready(carry)
     best = float("inf")
-    for _ in range(repeats):
+    for i in range(repeats):
         t0 = time.perf_counter()
-        carry, metrics = compiled(carry)
+        carry, metrics = compiled(carry, jnp.int32(first + i))
         jax.block_until_ready(metrics)
         best = min(best, time.perf_counter() - t0)
     return {

@@ -13,7 +13,7 @@ import numpy as np
 
 from jaxuav import optimum
 from train import driver, io, sharding
-from train.config import PRESETS, preset
+from train.config import OPTIMIZERS, PRESETS, preset
 from train.dqn import make_env
 
 
@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--levels", type=int, help="non-zero power levels n")
     p.add_argument("--antennas", type=float, help="antennas per drone M")
     p.add_argument("--mu-mode", choices=["error_all", "strict"])
-    p.add_argument("--optimizer", choices=["adam", "sparse_adam"])
+    p.add_argument("--optimizer", choices=list(OPTIMIZERS))
     p.add_argument("--learning-rate", type=float)
     p.add_argument("--eps-decay", type=float, help="ε decay rate per global step (eq. 2)")
     p.add_argument("--start", choices=["corners", "random"], help="drone start points")

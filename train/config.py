@@ -11,7 +11,7 @@ from jaxuav.config import require, require_choice
 
 EPS_SCHEDULES = ("exponential", "linear")
 TARGET_UPDATE_UNITS = ("episodes", "steps")
-OPTIMIZERS = ("adam", "sparse_adam")
+OPTIMIZERS = ("adam", "adam_dense", "sparse_adam")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,9 +33,11 @@ class DQNConfig:
         max(end, start - decay · n) instead.
       target_update_every: hard copy of the online to the target network every this
         many ``target_update_unit`` (60 episodes).
-      optimizer: ``"adam"`` (dense, the paper's) or ``"sparse_adam"`` (opt-in, a
-        different algorithm: only the first-layer rows in the minibatch are updated,
-        like PyTorch's SparseAdam).
+      optimizer: ``"adam"`` (the paper's Adam, computed lazily and exactly on the
+        one-hot layer), ``"adam_dense"`` (the same algorithm as ``optax.adam`` over
+        every weight, the reference) or ``"sparse_adam"`` (opt-in, a different
+        algorithm: only the first-layer rows in the minibatch are updated, like
+        PyTorch's SparseAdam).
       chunk_episodes: episodes per compiled chunk; a checkpoint follows every chunk.
     """
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from train import io, sharding
 from train.config import DQNConfig
-from train.dqn import make_chunk, seed_keys
+from train.dqn import make_chunk, seed_keys, steady_chunk
 
 
 class Progress:
@@ -69,12 +69,23 @@ def compiled_chunk(config: DQNConfig, mesh=None):
     def init_from_key_data(key_data):
         return init(jax.random.wrap_key_data(key_data))
 
-    def run_chunk(carry, first):
-        return run(carry, chunk, first)
-
     jitted_init = jax.jit(jax.vmap(init_from_key_data))
     # The carry is donated: each chunk updates weights, moments and memories in place.
-    jitted_run = jax.jit(jax.vmap(run_chunk, in_axes=(0, None)), donate_argnums=0)
+    # Two programs, each compiled when first needed: the lazy optimiser's steady phase
+    # is compiled without its earlier phases' branches (see dqn.steady_chunk).
+    compiled = {
+        steady: jax.jit(
+            jax.vmap(
+                lambda carry, first, steady=steady: run(carry, chunk, first, steady),
+                in_axes=(0, None),
+            ),
+            donate_argnums=0,
+        )
+        for steady in (False, True)
+    }
+
+    def jitted_run(carry, first):
+        return compiled[bool(steady_chunk(config, int(first)))](carry, first)
 
     def init_seeds(keys):
         key_data = jax.random.key_data(keys)

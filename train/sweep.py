@@ -38,7 +38,7 @@ import numpy as np
 import jaxuav
 from jaxuav import optimum
 from train import io
-from train.config import PRESETS, preset
+from train.config import OPTIMIZERS, PRESETS, preset
 from train.dqn import make_chunk, seed_keys
 from train.evaluate import greedy_rollout
 
@@ -252,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uavs", type=int, nargs="+", help="drone counts crossed with the values")
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS))
     p.add_argument("--episodes", type=int, default=150, help="DQN episodes per seed")
-    p.add_argument("--optimizer", choices=["adam", "sparse_adam"])
+    p.add_argument("--optimizer", choices=list(OPTIMIZERS))
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("runs/sweeps"))

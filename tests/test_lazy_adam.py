@@ -1,0 +1,277 @@
+"""The exact lazy Adam is dense Adam: against optax in float32 and a float64 reference."""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from train.lazy_adam import LazyAdam, gauss2
+from train.sparse_adam import SparseAdam
+
+NUM_ROWS, WIDTH, BATCH = 300, 16, 10
+LR, B1, B2, EPS = 1e-3, 0.9, 0.999, 1e-8
+
+
+def make_stream(num_steps: int, seed: int = 0):
+    """Row-sparse gradients ``rows [T, B]``, ``grads [T, B, H]`` covering the hard cases.
+
+    Rows are drawn from a Zipf-like popularity (repeats within a batch are common);
+    four rows are forced: row 299 only at steps 3 and 21 000, row 298 only at step 2
+    (then untouched to the end), row 297 at 1 100 and 12 500 (a gap of 11 400 steps in
+    the bias-corrected phase), row 296 at 17 500 and 23 000 (across its end). Magnitudes
+    are log-uniform over 1e-12 … 10 and 10 % of the elements are scaled by a further
+    1e-9, so that √v lands near ε.
+    """
+    rng = np.random.default_rng(seed)
+    popularity = 1.0 / np.arange(1, NUM_ROWS - 3) ** 1.1
+    rows = rng.choice(NUM_ROWS - 4, size=(num_steps, BATCH), p=popularity / popularity.sum())
+    forced = ((299, (3, 21_000)), (298, (2,)), (297, (1_100, 12_500)), (296, (17_500, 23_000)))
+    for row, steps in forced:
+        for step in steps:
+            rows[step - 1, 0] = row
+    rows[::97, 1] = rows[::97, 2]  # explicit repeats
+    magnitude = 10.0 ** rng.uniform(-12, 1, size=(num_steps, BATCH, 1))
+    grads = magnitude * rng.standard_normal((num_steps, BATCH, WIDTH))
+    grads *= np.where(rng.random(grads.shape) < 0.1, 1e-9, 1.0)
+    return rows.astype(np.int32), grads
+
+
+def reference_float64(rows, grads, kernel0):
+    """Dense Adam in float64 numpy, optax's formulas."""
+    w, m, v = kernel0.astype(np.float64), np.zeros(kernel0.shape), np.zeros(kernel0.shape)
+    for t in range(1, rows.shape[0] + 1):
+        g = np.zeros_like(w)
+        np.add.at(g, rows[t - 1], grads[t - 1])
+        m = (1 - B1) * g + B1 * m
+        v = (1 - B2) * g * g + B2 * v
+        w = w - LR * (m / (1 - B1**t)) / (np.sqrt(v / (1 - B2**t)) + EPS)
+    return w, m, v
+
+
+def params_of(kernel):
+    return {
+        "params": {
+            "input": {"kernel": kernel, "bias": jnp.zeros(WIDTH)},
+            "output": {"kernel": jnp.ones((WIDTH, 3)), "bias": jnp.zeros(3)},
+        }
+    }
+
+
+def zero_head_grads(kernel):
+    return jax.tree.map(jnp.zeros_like, params_of(kernel))
+
+
+def run_dense(rows, grads, kernel0):
+    opt = optax.adam(LR, b1=B1, b2=B2, eps=EPS)
+
+    def body(carry, xs):
+        kernel, state = carry
+        r, g = xs
+        dense = jnp.zeros_like(kernel).at[r].add(g)
+        update, state = opt.update(dense, state, kernel)
+        return (optax.apply_updates(kernel, update), state), None
+
+    kernel = jnp.asarray(kernel0)
+    (kernel, state), _ = jax.jit(lambda c, x: jax.lax.scan(body, c, x))(
+        (kernel, opt.init(kernel)), (jnp.asarray(rows), jnp.asarray(grads, jnp.float32))
+    )
+    return np.asarray(kernel), np.asarray(state[0].mu), np.asarray(state[0].nu)
+
+
+def run_lazy(rows, grads, kernel0, opt):
+    def body(carry, xs):
+        params, state = carry
+        r, g = xs
+        current = opt.read(params, state, r)
+        params, state = opt.apply(
+            params,
+            state,
+            r,
+            current,
+            g,
+            zero_head_grads(params["params"]["input"]["kernel"]),
+            jnp.bool_(True),
+        )
+        return (params, state), None
+
+    params = params_of(jnp.asarray(kernel0))
+
+    @jax.jit
+    def run(params, xs):
+        (params, state), _ = jax.lax.scan(body, (params, opt.init(params)), xs)
+        return opt.materialize(params, state)
+
+    params, state = run(params, (jnp.asarray(rows), jnp.asarray(grads, jnp.float32)))
+    kernel = params["params"]["input"]["kernel"]
+    return np.asarray(kernel), np.asarray(state.rows.mu), np.asarray(state.rows.nu), state
+
+
+def run_sparse(rows, grads, kernel0):
+    opt = SparseAdam(LR, B1, B2, EPS)
+
+    def body(carry, xs):
+        params, state = carry
+        r, g = xs
+        head = zero_head_grads(params["params"]["input"]["kernel"])
+        return opt.apply(params, state, r, g, head, jnp.bool_(True)), None
+
+    params = params_of(jnp.asarray(kernel0))
+    run = jax.jit(lambda p, xs: jax.lax.scan(body, (p, opt.init(p)), xs)[0])
+    params, _ = run(params, (jnp.asarray(rows), jnp.asarray(grads, jnp.float32)))
+    return np.asarray(params["params"]["input"]["kernel"])
+
+
+@pytest.fixture(scope="module")
+def trajectories():
+    num_steps = 24_000
+    rows, grads = make_stream(num_steps)
+    kernel0 = np.random.default_rng(1).normal(0, 0.05, (NUM_ROWS, WIDTH)).astype(np.float32)
+    opt = LazyAdam(LR, B1, B2, EPS)
+    assert opt.dense_until < 1_100 < 12_500 < 17_500 < opt.bias_until < 21_000 < num_steps
+    return {
+        "f64": reference_float64(rows, grads, kernel0),
+        "dense": run_dense(rows, grads, kernel0),
+        "lazy": run_lazy(rows, grads, kernel0, opt),
+        "sparse": run_sparse(rows, grads, kernel0),
+        "rows": rows,
+    }
+
+
+def test_lazy_is_as_close_to_float64_as_dense_float32(trajectories):
+    ref = trajectories["f64"]
+    for i, name in enumerate(("kernel", "mu", "nu")):
+        dense = np.max(np.abs(trajectories["dense"][i] - ref[i]))
+        lazy = np.max(np.abs(trajectories["lazy"][i] - ref[i]))
+        print(f"{name}: max |float32 dense - float64| = {dense:.3e}, lazy = {lazy:.3e}")
+        assert lazy <= 2.0 * dense, (name, lazy, dense)
+    # Skipped steps matter: the no-catch-up SparseAdam on the same stream is far off.
+    sparse = np.max(np.abs(trajectories["sparse"] - ref[0]))
+    lazy = np.max(np.abs(trajectories["lazy"][0] - ref[0]))
+    print(f"kernel: sparse_adam (no catch-up) = {sparse:.3e}")
+    assert sparse > 100 * lazy
+
+
+def test_forced_rows_follow_dense_adam(trajectories):
+    ref = trajectories["f64"][0]
+    lazy = trajectories["lazy"][0]
+    for row in (296, 297, 298, 299):
+        np.testing.assert_allclose(lazy[row], ref[row], rtol=0, atol=1e-6)
+
+
+def test_count_and_last_steps(trajectories):
+    state = trajectories["lazy"][3]
+    assert int(state.count) == 24_000
+    np.testing.assert_array_equal(np.asarray(state.rows.last), 24_000)
+
+
+def test_gauss2_is_exact_for_cubics():
+    rng = np.random.default_rng(0)
+    w, x = rng.random((5, 30)), rng.uniform(0.9, 1.1, (5, 30))
+    nodes, weights = gauss2(w, x, np)
+    for p in range(4):
+        np.testing.assert_allclose(np.sum(weights * nodes**p, -1), np.sum(w * x**p, -1), rtol=1e-12)
+    # One atom and no mass are handled.
+    nodes, weights = gauss2(
+        np.array([[2.0, 0.0], [0.0, 0.0]]), np.array([[1.5, 1.0], [1.0, 1.0]]), np
+    )
+    np.testing.assert_allclose(np.sum(weights * nodes, -1), [3.0, 0.0])
+
+
+def test_unsupported_betas_are_refused():
+    with pytest.raises(ValueError, match="b1"):
+        LazyAdam(1e-3, b1=0.99, b2=0.9)
+    with pytest.raises(ValueError, match="adam_dense"):
+        LazyAdam(1e-3, b1=0.5, b2=0.9)
+
+
+def test_phase_thresholds_of_the_paper_betas():
+    opt = LazyAdam(1e-4)
+    assert opt.dense_until == 1000
+    assert 0.999**opt.bias_until < 2.0**-26 < 0.999 ** (opt.bias_until - 1)
+    assert (0.9 / math.sqrt(0.999)) ** opt.window < 1e-10
+    assert opt.quadrature_error < 1e-7
+
+
+# -- trainer level: the quick preset with "adam" (lazy) and "adam_dense" (optax) ----------
+
+
+@functools.cache
+def _compiled_quick(optimizer: str):
+    from train.config import preset
+    from train.dqn import make_chunk
+
+    cfg = preset("quick", num_episodes=1, chunk_episodes=1, optimizer=optimizer)
+    init, run = make_chunk(cfg)
+    jitted = jax.jit(jax.vmap(run, in_axes=(0, None, None)), static_argnums=1)
+    return cfg, jax.jit(jax.vmap(init)), jitted
+
+
+def _quick_episode(optimizer: str, start_episode: int, perturbation: float = 0.0):
+    """Episode 0 of the quick preset, then (if asked) one episode at a later step count.
+
+    ``perturbation`` scales every parameter by ``1 + perturbation`` before that episode.
+    """
+    from train.dqn import learn_count, seed_keys, with_adam_count
+
+    cfg, init, jitted = _compiled_quick(optimizer)
+    carry, metrics = jitted(init(seed_keys(0, 2)), 1, 0)
+    if start_episode:
+        count = learn_count(start_episode * cfg.steps_per_episode, cfg.batch_size)
+        carry = with_adam_count(carry, int(count))
+        carry = carry.replace(params=jax.tree.map(lambda x: x * (1 + perturbation), carry.params))
+        carry, metrics = jitted(carry, 1, start_episode)
+    return carry, metrics
+
+
+def _param_distance(a, b):
+    """Largest difference of any parameter, relative to its leaf's largest magnitude."""
+    return max(
+        float(np.max(np.abs(np.asarray(x) - np.asarray(y))) / np.max(np.abs(np.asarray(y))))
+        for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params), strict=True)
+    )
+
+
+def _assert_same_metrics(lazy, dense):
+    for name in ("loss", "team_reward", "episode_reward"):
+        np.testing.assert_allclose(lazy[1][name], dense[1][name], rtol=1e-5, err_msg=name)
+
+
+def test_first_quick_episode_is_dense_adams():
+    lazy, dense = _quick_episode("adam", 0), _quick_episode("adam_dense", 0)
+    _assert_same_metrics(lazy, dense)
+    assert _param_distance(lazy[0], dense[0]) <= 1e-5
+
+
+@pytest.mark.parametrize(
+    "start_episode",
+    [5, 90, 100],  # counts 991 (into the row-sparse phase), 17 991 (across the table
+    # switch at 18 013) and 19 991 (table only)
+)
+def test_quick_episode_across_the_lazy_phases_is_dense_adams(start_episode):
+    """Losses and rewards agree to 1e-5; parameters as closely as float32 allows.
+
+    Past the first episodes the quick preset's training amplifies rounding: dense Adam
+    itself, restarted from parameters scaled by 1 + 1.2e-7 (one float32 ulp), ends the
+    episode up to 1e-3 (relative) away from its unperturbed run. Lazy Adam must stay
+    within a few times that distance of dense Adam.
+    """
+    lazy = _quick_episode("adam", start_episode)
+    dense = _quick_episode("adam_dense", start_episode)
+    wobble = _quick_episode("adam_dense", start_episode, perturbation=1.2e-7)
+    _assert_same_metrics(lazy, dense)
+    distance, float32_distance = (
+        _param_distance(lazy[0], dense[0]),
+        _param_distance(wobble[0], dense[0]),
+    )
+    print(
+        f"start {start_episode}: lazy vs dense {distance:.2e}, dense vs 1-ulp dense "
+        f"{float32_distance:.2e}"
+    )
+    assert distance <= max(1e-5, 4 * float32_distance)
+    count = int(np.asarray(lazy[0].opt_state.count).ravel()[0])
+    assert count == start_episode * 200 + 200 - 9
+    assert count > LazyAdam(1e-3).dense_until
