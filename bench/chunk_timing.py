@@ -20,12 +20,12 @@ def chunk_times(config, num_seeds: int, repeats: int, mesh=None) -> list[float]:
     ``config.chunk_episodes`` episodes per call; ``mesh`` shards the seeds
     (:func:`train.sharding.seed_mesh`). The first call compiles, warms up and fills
     the memory; then the Adam step count jumps to that of :func:`steady_episode`
-    (:func:`train.dqn.with_adam_count`) and the timed calls play on from there.
+    (:func:`train.learner.with_adam_count`) and the timed calls play on from there.
     """
     import jax
 
     from train import driver, sharding
-    from train.dqn import learn_count, seed_keys, with_adam_count
+    from train.learner import learn_count, seed_keys, with_adam_count
 
     init_seeds, run_seeds = driver.compiled_chunk(config, mesh)
     carry = init_seeds(seed_keys(0, num_seeds))

@@ -47,7 +47,7 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
     from chunk_timing import steady_episode
 
     from train.config import preset
-    from train.dqn import learn_count, make_chunk, seed_keys, steady_chunk, with_adam_count
+    from train.learner import learn_count, make_chunk, seed_keys, steady_chunk, with_adam_count
 
     class DenseOneHotQNetwork(nn.Module):
         num_states: int

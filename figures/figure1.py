@@ -46,6 +46,8 @@ def plot_run(run_dir: Path, out: Path | None = None, window: int = 50, lines=Non
         labels = [
             f"user {g + 1}, pilot {w + 1}" for g in range(num_users) for w in range(num_pilots)
         ]
+        if len(labels) > 8:  # a legend of every stream would not fit
+            labels = [None] * len(labels)
         ax.stackplot(episodes, streams.reshape(len(episodes), -1).T, labels=labels, alpha=0.8)
     avg = moving_average(team, window)
     ax.plot(episodes, avg.mean(axis=0), color="black", lw=1.5, label=f"{window}-episode average")
@@ -75,6 +77,8 @@ def benchmark_lines(run_dir: Path, steps_per_episode: int) -> dict:
     lines = {"relaxed optimum (paper)": bench["relaxed_interference_free_per_step"]}
     if bench.get("exact_lattice_per_step") is not None:
         lines["exact lattice optimum"] = bench["exact_lattice_per_step"]
+    elif bench.get("best_response_per_step") is not None:
+        lines["best response (feasible)"] = bench["best_response_per_step"]
     return {k: v * steps_per_episode for k, v in lines.items()}
 
 

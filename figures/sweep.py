@@ -12,6 +12,7 @@ One panel per drone count.
 from __future__ import annotations
 
 import argparse
+import csv
 from pathlib import Path
 
 import matplotlib
@@ -20,7 +21,18 @@ matplotlib.use("agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from train.sweep import read_csv  # noqa: E402
+#: Columns after "axis" in a sweep CSV are numbers ("" where a value does not exist).
+
+
+def read_csv(path: Path) -> list[dict]:
+    """Rows of a ``sweep.csv`` written by ``python -m train.sweep``, numbers as floats."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        for k in list(row)[1:]:
+            row[k] = float(row[k]) if row[k] != "" else None
+    return rows
+
 
 # (column, label, line style, width): the exact optimum is drawn wide and underneath,
 # so that the heuristics that reach it stay visible on top of it.

@@ -8,7 +8,7 @@ Public API (everything else is an implementation detail)::
     obs, state, reward, terminated, truncated, info = jaxuav.step(key, state, action, params, cfg)
     gamma = jaxuav.sinr(uav_xy_m, user_xy_m, power_w, params)
 
-The model and every reading of the paper's ambiguities are in MODEL.md (see README).
+The model and every reading of the paper's ambiguities are in docs/model.md (see README).
 """
 
 from jaxuav.config import (

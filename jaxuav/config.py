@@ -4,7 +4,7 @@ Two kinds of numbers live here, and they are kept apart on purpose:
 
 * :class:`EnvConfig` holds everything that sets an array shape or chooses a
   code path (counts, lattice, episode length, the model-reading switches of
-  MODEL.md §6). It is a frozen, hashable dataclass and is passed to jitted
+  docs/model.md §6). It is a frozen, hashable dataclass and is passed to jitted
   functions as a static argument: changing it recompiles.
 * :class:`EnvParams` holds every physical constant (positions, antennas,
   noise, powers, path loss). It is a ``flax.struct`` pytree, so a stack of
@@ -54,10 +54,10 @@ class EnvConfig:
       num_users: ground users ``|G|``, ``>= 1``.
       num_pilots: orthogonal pilot sequences ``|W|``, ``>= 1`` and ``<= pilot_length``.
       num_power_levels: ``n`` non-zero power levels evenly spaced in
-        ``[p_min_w, p_max_w]`` (MODEL §1.3); level 0 is "off" (A13). ``>= 2``.
+        ``[p_min_w, p_max_w]`` (docs/model.md §1.3); level 0 is "off" (A13). ``>= 2``.
       area_m: side of the square service area, metres (A1).
       lattice_spacing_m: drone lattice step Δ, metres; must divide ``area_m`` (A16).
-      episode_length: steps per episode; the episode ends by truncation (MODEL §5).
+      episode_length: steps per episode; the episode ends by truncation (docs/model.md §5).
       mu_mode: ``"error_all"`` (default, A6) or ``"strict"`` single-cell ZF.
       beta_convention: ``"power"`` (β = ζ d^-α, default) or ``"literal"`` (β = ζ d^-α/2, A3).
       pilot_power: ``"data"`` (ρ = p, default, A8) or ``"max"`` (ρ = p_max on active streams).
@@ -160,7 +160,7 @@ class EnvParams:
 
     Build it with :func:`make_params` or :func:`default_params`, which validate
     every field; constructing it directly skips validation (useful for
-    ``vmap`` ``in_axes`` trees). Defaults are MODEL.md §3.1.
+    ``vmap`` ``in_axes`` trees). Defaults are docs/model.md §3.1.
 
     Attributes:
       user_xy_m: ``[num_users, 2]`` ground-user positions, metres.
@@ -224,7 +224,7 @@ def corner_starts(cfg: EnvConfig) -> np.ndarray:
 
 
 def random_lattice_users(cfg: EnvConfig, key: jax.Array) -> np.ndarray:
-    """Users on distinct lattice points drawn uniformly with ``key`` (MODEL §5), ``[G, 2]`` m."""
+    """Users on distinct random lattice points from ``key`` (docs/model.md §5), ``[G, 2]`` m."""
     if cfg.num_users > cfg.num_cells:
         raise ValueError(
             f"num_users={cfg.num_users} is out of range: allowed <= {cfg.num_cells} lattice "
@@ -266,7 +266,7 @@ def make_params(cfg: EnvConfig, user_xy_m, uav_start_xy_m=None, **physical) -> E
 
 
 def default_params(cfg: EnvConfig, key: jax.Array, **physical) -> EnvParams:
-    """MODEL §3.1 defaults with users on distinct random lattice points drawn from ``key``."""
+    """docs/model.md §3 defaults, users on distinct random lattice points drawn from ``key``."""
     return make_params(cfg, random_lattice_users(cfg, key), **physical)
 
 
@@ -342,12 +342,12 @@ def stack_params(params_list: Sequence[EnvParams]) -> EnvParams:
 
 
 def power_levels_w(params: EnvParams, cfg: EnvConfig) -> jax.Array:
-    """Power of each level ``[n + 1]`` W: level 0 = off, then MODEL §1.3's even spacing."""
+    """Power of each level ``[n + 1]`` W: level 0 = off, then docs/model.md §1.3's even spacing."""
     return level_power_w(jnp.arange(cfg.num_power_levels + 1), params, cfg)
 
 
 def level_power_w(level: jax.Array, params: EnvParams, cfg: EnvConfig) -> jax.Array:
-    """Power in watts of integer levels (any shape): 0 for level 0, else MODEL §1.3's spacing.
+    """Power in watts of integer levels (any shape): 0 for level 0, else the §1.3 spacing.
 
     Arithmetic rather than a table lookup, so it fuses with the surrounding step.
     """

@@ -1,4 +1,4 @@
-"""The multi-drone RL environment of MODEL.md §5 as pure functions.
+"""The multi-drone RL environment of docs/model.md §5 as pure functions.
 
 One step, for every drone ``a`` acting in index order:
 
@@ -120,7 +120,7 @@ def observe(state: EnvState, cfg: EnvConfig) -> jax.Array:
 def reset_env(key: jax.Array, params: EnvParams, cfg: EnvConfig) -> tuple[jax.Array, EnvState]:
     """Start an episode: drones at their start points, every power level off, cursors at (0, 0).
 
-    Users are part of ``params`` and never move (MODEL §5). With
+    Users are part of ``params`` and never move (docs/model.md §5). With
     ``cfg.start == "random"`` the drones start on distinct lattice points drawn from ``key``.
 
     Returns:
@@ -159,7 +159,7 @@ def apply_actions(
         delta = delta * is_power
 
     level = state.power_level
-    # Drones act one after another (MODEL §5); the loop is over a static, small count, and
+    # Drones act one after another (docs/model.md §5); the loop is over a static, small count, and
     # a mask update instead of a scatter keeps the step one fused elementwise kernel.
     for agent in range(cfg.num_uavs):
         target = _stream_mask(user[agent], pilot[agent], cfg)

@@ -3,7 +3,7 @@
 The closed form of :func:`jaxuav.sinr` is the "use-and-then-forget" lower bound
 of Ngo, Larsson & Marzetta 2013; a genie that knows each instantaneous SINR
 after MMSE estimation and zero-forcing gets ``E[log2(1 + SINR)]``, which must be
-somewhat higher (MODEL §1.8, §7.5).
+somewhat higher (docs/model.md §1.8, §7.5).
 
 One draw, per drone ``a``:
 
@@ -37,7 +37,7 @@ def genie_spectral_efficiency(
 ) -> jax.Array:
     """Mean instantaneous SE ``[G, W]`` over ``num_draws`` Rayleigh draws (0 where off).
 
-    Pilot power equals data power (MODEL A8). ``params.num_antennas`` must be a
+    Pilot power equals data power (docs/model.md A8). ``params.num_antennas`` must be a
     concrete number (it sets the array size).
     """
     if zf not in ("own", "all"):

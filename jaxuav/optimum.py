@@ -1,12 +1,12 @@
 """How good is an agent: the paper's relaxed optimum and the exact lattice optimum.
 
-* :func:`relaxed_optimum` solves the seed's corrected eq. (8) (MODEL §4): drone
+* :func:`relaxed_optimum` solves the seed's corrected eq. (8) (docs/model.md §4): drone
   positions at fixed height that minimise ``Σ_g log2 d_{a(g), g}``, exactly, by
-  enumerating every assignment of users to drones and solving each drone alone
-  (directly above one user; the closed form of §4 for two; a grid search with
-  local refinement for more). It reports the interference-free value (the
-  paper's benchmark; ×episode_length for an episode) and full eq. (4) at those
-  positions with distinct pilots at p_max.
+  solving each user subset for one drone (directly above one user; the closed form
+  of §4 for two; a multi-start grid search with local refinement for more) and
+  splitting the users among the drones by a DP over subsets. It reports the
+  interference-free value (the paper's benchmark; ×episode_length for an episode)
+  and full eq. (4) at those positions with distinct pilots at p_max.
 * :func:`exact_lattice_optimum` is the best team reward of the actual discrete
   problem, over every lattice position of every drone and every power-level
   matrix, by vectorised enumeration in chunks that bound the memory.
@@ -43,7 +43,7 @@ def best_single_drone_position(
 
     One user: directly above it. Two users ``s`` apart: the midpoint if
     ``s <= 2h``, else ``(s ± sqrt(s² - 4h²)) / 2`` from the first user along the
-    line joining them (MODEL §4; the midpoint is then a local maximum). More
+    line joining them (docs/model.md §4; the midpoint is then a local maximum). More
     users: a ``grid_step_m`` grid over the area, then three rounds of a 10x finer
     local grid around the best point.
     """
@@ -82,8 +82,104 @@ def best_single_drone_position(
     return best, best_value
 
 
-def relaxed_optimum(params: EnvParams, cfg: EnvConfig, grid_step_m: float = 0.5) -> dict:
+def subset_single_drone_values(
+    users_xy_m: np.ndarray, height_m: float, area_m: float, coarse_step_m: float = 25.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """``min_q Σ_{g∈S} log2 d(q, u_g)`` and its ``q`` for every non-empty user subset ``S``.
+
+    Returns ``values [2^G]`` and ``positions [2^G, 2]`` indexed by the subset's bitmask
+    (entry 0, the empty set, is 0). One or two users use the closed forms of
+    :func:`best_single_drone_position`. Larger subsets are solved together: every subset
+    is evaluated on a ``coarse_step_m`` grid at once (a ``[subsets, users] @ [users,
+    points]`` product), and its four best grid points are refined by three rounds of a
+    10× finer local grid down to ``coarse_step_m / 1000``. The objective is smooth on the
+    scale of ``h``, so a 25 m grid lands in every basin (tested against the 0.5 m grid).
+    """
+    users = np.asarray(users_xy_m, np.float64)
+    num_users = len(users)
+    num_sets = 1 << num_users
+    masks = np.arange(num_sets)
+    member = ((masks[:, None] >> np.arange(num_users)) & 1).astype(np.float64)  # [2^G, G]
+    sizes = member.sum(axis=1)
+    values = np.zeros(num_sets)
+    positions = np.zeros((num_sets, 2))
+    for mask in np.flatnonzero((sizes >= 1) & (sizes <= 2)):
+        positions[mask], values[mask] = best_single_drone_position(
+            users[member[mask] > 0], height_m, area_m
+        )
+    big = np.flatnonzero(sizes >= 3)
+    if len(big):
+        axis = np.arange(0.0, area_m + coarse_step_m / 2, coarse_step_m)
+        grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
+
+        def half_log2_d2(points):  # [..., P, 2] -> [..., P, G]
+            d2 = np.sum((points[..., None, :] - users) ** 2, axis=-1) + height_m**2
+            return 0.5 * np.log2(d2)
+
+        coarse = member[big] @ half_log2_d2(grid).T  # [S, P]
+        starts = np.argsort(coarse, axis=1)[:, :4]  # [S, 4]
+        best = grid[starts]  # [S, 4, 2]
+        best_value = np.take_along_axis(coarse, starts, axis=1)
+        step = coarse_step_m
+        offsets = np.arange(-10, 11)
+        local = np.stack(np.meshgrid(offsets, offsets, indexing="ij"), -1).reshape(-1, 2)
+        for _ in range(3):
+            step /= 10
+            cand = np.clip(best[:, :, None, :] + local * step, 0.0, area_m)  # [S, 4, 441, 2]
+            vals = np.einsum("sg,sckg->sck", member[big], half_log2_d2(cand))
+            i = np.argmin(vals, axis=2)
+            best = np.take_along_axis(cand, i[..., None, None], axis=2)[:, :, 0]
+            best_value = np.take_along_axis(vals, i[..., None], axis=2)[..., 0]
+        pick = np.argmin(best_value, axis=1)
+        values[big] = best_value[np.arange(len(big)), pick]
+        positions[big] = best[np.arange(len(big)), pick]
+    return values, positions
+
+
+def best_partition(values: np.ndarray, num_users: int, num_groups: int) -> tuple[float, list]:
+    """The split of the users into at most ``num_groups`` groups with the least total value.
+
+    ``values [2^G]`` holds each subset's value (by bitmask). A DP over subsets: the best
+    value of ``mask`` with ``k`` groups is the best over the group ``sub`` that holds the
+    lowest user of ``mask``, of ``values[sub]`` plus the best of ``mask - sub`` with
+    ``k - 1`` groups: about ``3^G · A`` steps. Returns ``(value, [group bitmasks])``.
+    """
+    full = (1 << num_users) - 1
+    best = {0: (0.0, [])}
+    layer = {0: (0.0, [])}
+    for _ in range(num_groups):
+        new = dict(layer)
+        for mask in range(1, full + 1):
+            low = mask & -mask
+            rest = mask ^ low
+            sub = rest
+            while True:
+                group = sub | low
+                remainder = mask ^ group
+                if remainder in layer:
+                    value = values[group] + layer[remainder][0]
+                    if mask not in new or value < new[mask][0] - 1e-12:
+                        new[mask] = (value, [*layer[remainder][1], group])
+                if sub == 0:
+                    break
+                sub = (sub - 1) & rest
+        layer = new
+        best = layer
+    value, groups = best[full]
+    return value, sorted(groups, key=lambda g: g & -g)
+
+
+def relaxed_optimum(
+    params: EnvParams, cfg: EnvConfig, grid_step_m: float = 0.5, method: str = "subsets"
+) -> dict:
     """The seed's relaxed centralized solution (corrected eq. (8)) and its two values.
+
+    ``method="subsets"`` (default) solves each of the ``2^G − 1`` user subsets once
+    (:func:`subset_single_drone_values`) and finds the best split among the drones by a
+    DP over subsets (:func:`best_partition`); ``method="enumerate"`` tries every one of
+    the ``A^G`` assignments with :func:`best_single_drone_position` (``grid_step_m``), the
+    reference the DP is tested against. The drone serving the group of user 0 is drone 0,
+    the next group drone 1, and so on.
 
     Returns a dict with ``uav_xy_m [A, 2]``, ``assignment [G]`` (serving drone of
     each user), ``log2_distance_sum`` (the minimised objective),
@@ -95,16 +191,32 @@ def relaxed_optimum(params: EnvParams, cfg: EnvConfig, grid_step_m: float = 0.5)
     """
     users = np.asarray(params.user_xy_m, np.float64)
     height = float(params.height_m)
-    best = None
-    for assignment in itertools.product(range(cfg.num_uavs), repeat=cfg.num_users):
-        value, positions = 0.0, {}
-        for a in set(assignment):
-            members = users[[g for g in range(cfg.num_users) if assignment[g] == a]]
-            positions[a], v = best_single_drone_position(members, height, cfg.area_m, grid_step_m)
-            value += v
-        if best is None or value < best[0] - 1e-12:
-            best = (value, assignment, positions)
-    value, assignment, positions = best
+    if method == "subsets":
+        values, subset_xy = subset_single_drone_values(users, height, cfg.area_m)
+        value, groups = best_partition(values, cfg.num_users, cfg.num_uavs)
+        assignment = [0] * cfg.num_users
+        positions = {}
+        for a, group in enumerate(groups):
+            positions[a] = subset_xy[group]
+            for g in range(cfg.num_users):
+                if group >> g & 1:
+                    assignment[g] = a
+        assignment = tuple(assignment)
+    elif method == "enumerate":
+        best = None
+        for assignment in itertools.product(range(cfg.num_uavs), repeat=cfg.num_users):
+            value, positions = 0.0, {}
+            for a in set(assignment):
+                members = users[[g for g in range(cfg.num_users) if assignment[g] == a]]
+                positions[a], v = best_single_drone_position(
+                    members, height, cfg.area_m, grid_step_m
+                )
+                value += v
+            if best is None or value < best[0] - 1e-12:
+                best = (value, assignment, positions)
+        value, assignment, positions = best
+    else:
+        raise ValueError(f"method={method!r} is not known: allowed 'subsets', 'enumerate'")
     used = sorted(positions)
     # A drone with no users shares the position of the last used one: eq. (4) then sees
     # the same geometry whichever of the two co-located drones decodes.
@@ -156,6 +268,11 @@ def _team_reward(cell: jax.Array, level: jax.Array, params: EnvParams, cfg: EnvC
         time=jnp.zeros((), jnp.int32),
     )
     return network_reward(state, params, cfg)["team_reward"]
+
+
+def lattice_candidates(cfg: EnvConfig) -> float:
+    """Candidates :func:`exact_lattice_optimum` would evaluate: ``cells^A × (n+1)^(G·W)``."""
+    return float(cfg.num_cells) ** cfg.num_uavs * float(cfg.num_power_levels + 1) ** cfg.num_streams
 
 
 def exact_lattice_optimum(

@@ -4,10 +4,10 @@ Every function is pure and unbatched (``vmap`` it), with shapes written as named
 axes: ``G`` users, ``A`` drones, ``W`` pilots. Powers enter in watts and are
 normalised by the noise power inside, so every product the kernel forms is a
 dimensionless SNR of moderate size (``p β / σ² = 5000`` at 0.5 W and 100 m);
-that keeps float32 well-conditioned (MODEL.md §1.6, §8).
+that keeps float32 well-conditioned (docs/model.md §1.6, §8).
 
 Sources: Skidmore (seed paper) eqs. (3)-(5); Guan et al. 2020 for eq. (4),
-reconstructed in MODEL.md §1.5 from the multicell ZF bound of Ngo, Larsson &
+reconstructed in docs/model.md §1.5 from the multicell ZF bound of Ngo, Larsson &
 Marzetta 2013.
 """
 
@@ -31,7 +31,7 @@ def large_scale_gain(
     """Large-scale power gain ``beta [G, A]`` between every user and drone.
 
     ``beta_ga = ζ d_ga^-α`` with the 3-D distance
-    ``d_ga = sqrt(|q_a - u_g|² + h²)`` (MODEL §1.1-1.2, seed eq. (7) read as a
+    ``d_ga = sqrt(|q_a - u_g|² + h²)`` (docs/model.md §1.1-1.2, seed eq. (7) read as a
     power gain, ambiguity A3). ``beta_convention="literal"`` gives
     ``ζ d^(-α/2)`` instead.
 
@@ -61,7 +61,7 @@ def large_scale_gain(
 
 
 def associate(beta: jax.Array) -> jax.Array:
-    """Serving drone of every user, ``a(g) = argmax_a beta_ga`` ``[G]`` int32 (MODEL §1.4).
+    """Serving drone of every user, ``a(g) = argmax_a beta_ga`` ``[G]`` int32 (docs/model.md §1.4).
 
     Best SISO SNR; with a common ζ and h this is the nearest drone. Ties go to
     the lowest drone index.
@@ -71,7 +71,7 @@ def associate(beta: jax.Array) -> jax.Array:
 
 
 def apply_power_budget(power_w: jax.Array, p_max_w) -> jax.Array:
-    """Scale each user's row so that ``Σ_w p_gw <= p_max`` (MODEL §2, ambiguity A11).
+    """Scale each user's row so that ``Σ_w p_gw <= p_max`` (docs/model.md §2, ambiguity A11).
 
     Rows within budget are unchanged; a row over it is scaled in proportion.
 
@@ -98,7 +98,7 @@ def sinr_from_gains(
 ) -> jax.Array:
     """Per-stream uplink SINR ``gamma [G, W]`` of ZF with MMSE estimates (seed eq. (4)).
 
-    The vectorised form of MODEL §1.6, with ``a = a(g)``::
+    The vectorised form of docs/model.md §1.6, with ``a = a(g)``::
 
         γ_gw = (M-K_a) τ ρ_gw β_ga² p_gw
                / ( (1 + τE_wa) (1 + Σ_g'w' μ_g'w'a p_g'w') + (M-K_a) τ Σ_{g'≠g} ρ_g'w β_g'a² p_g'w )
@@ -120,7 +120,7 @@ def sinr_from_gains(
       pilot_length: τ, pilot symbols.
       mu_mode: ``"error_all"`` (every stream's estimated part is suppressed at
         every drone) or ``"strict"`` (only on pilots the drone itself decodes).
-      implementation: ``"vectorized"`` (MODEL §1.6 on dense ``[G, W, A]``
+      implementation: ``"vectorized"`` (docs/model.md §1.6 on dense ``[G, W, A]``
         arrays), ``"unrolled"`` (the same sums written out over the static
         user, pilot and drone indices, so that under ``vmap`` every term is
         one array over the batch and XLA fuses the whole kernel into one
@@ -155,7 +155,7 @@ UNROLL_LIMIT = 512
 def _sinr_vectorized(
     beta, association, power_w, pilot_power_w, noise_w, num_antennas, pilot_length, mu_mode
 ):
-    """MODEL §1.6 on dense ``[G, W, A]`` arrays (see :func:`sinr_from_gains`)."""
+    """docs/model.md §1.6 on dense ``[G, W, A]`` arrays (see :func:`sinr_from_gains`)."""
     num_users, num_uavs = beta.shape
     active = power_w > 0
     tau = jnp.asarray(pilot_length, beta.dtype)
@@ -293,7 +293,7 @@ def spectral_efficiency(gamma: jax.Array) -> jax.Array:
 
 
 def stream_reward(gamma: jax.Array, power_w: jax.Array, p_max_w) -> jax.Array:
-    """Per-stream reward ``R_gw = SE_gw · p_gw / p_max`` ``[G, W]`` (seed eq. (5), MODEL §2)."""
+    """Per-stream reward ``R_gw = SE_gw · p_gw / p_max`` ``[G, W]`` (eq. (5), docs/model.md §2)."""
     chex.assert_equal_shape([gamma, power_w])
     return spectral_efficiency(gamma) * power_w / p_max_w
 
@@ -330,7 +330,7 @@ def sinr(
       power_w: ``[G, W]`` data power per (user, pilot), watts.
       params: physical constants (:class:`jaxuav.EnvParams`).
       mu_mode, beta_convention, pilot_power_mode: the model-reading switches
-        of :class:`jaxuav.EnvConfig`; defaults are MODEL.md's readings.
+        of :class:`jaxuav.EnvConfig`; defaults are docs/model.md's readings.
     """
     beta = large_scale_gain(
         uav_xy_m,

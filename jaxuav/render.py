@@ -2,7 +2,7 @@
 
 Drones are filled discs in one colour each, users are black squares, and a line in
 the serving drone's colour joins every user to the drone it is associated with
-(nearest drone, A3). The drone lattice is drawn as grey dots. North (+y) is up.
+(nearest drone, docs/model.md A10). The drone lattice is drawn as grey dots. North (+y) is up.
 """
 
 from __future__ import annotations

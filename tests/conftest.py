@@ -1,4 +1,4 @@
-"""Shared fixtures: float32/float64 switching and the MODEL.md §7 reference geometry."""
+"""Shared fixtures: float32/float64 switching and the docs/model.md §7 reference geometry."""
 
 import jax
 import matplotlib

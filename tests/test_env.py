@@ -1,4 +1,4 @@
-"""The RL environment of MODEL.md §5: dynamics, auto-reset, purity, jit/vmap, §7.3 values."""
+"""The RL environment of docs/model.md §5: dynamics, auto-reset, purity, jit/vmap, §7.3 values."""
 
 import functools
 

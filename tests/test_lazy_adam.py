@@ -202,7 +202,7 @@ def test_phase_thresholds_of_the_paper_betas():
 @functools.cache
 def _compiled_quick(optimizer: str):
     from train.config import preset
-    from train.dqn import make_chunk
+    from train.learner import make_chunk
 
     cfg = preset("quick", num_episodes=1, chunk_episodes=1, optimizer=optimizer)
     init, run = make_chunk(cfg)
@@ -215,7 +215,7 @@ def _quick_episode(optimizer: str, start_episode: int, perturbation: float = 0.0
 
     ``perturbation`` scales every parameter by ``1 + perturbation`` before that episode.
     """
-    from train.dqn import learn_count, seed_keys, with_adam_count
+    from train.learner import learn_count, seed_keys, with_adam_count
 
     cfg, init, jitted = _compiled_quick(optimizer)
     carry, metrics = jitted(init(seed_keys(0, 2)), 1, 0)

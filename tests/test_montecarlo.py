@@ -1,4 +1,4 @@
-"""Eq. (4) is a lower bound on a genie Monte-Carlo with MMSE estimates and true ZF (MODEL §7.5)."""
+"""Eq. (4) lower-bounds a genie Monte-Carlo with MMSE estimates and true ZF (docs/model.md §7.5)."""
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +16,7 @@ SHARED = [[0.5, 0.0], [0.5, 0.0]]
 @pytest.mark.parametrize(
     "power, zf, mu_mode, genie_ref",
     [
-        (DISTINCT, "own", "strict", 11.44),  # MODEL §7.5: genie 11.44 vs formula 10.65
+        (DISTINCT, "own", "strict", 11.44),  # docs/model.md §7.5: genie 11.44 vs formula 10.65
         (SHARED, "own", "strict", 8.07),  # genie 8.07 vs formula 7.64
         (DISTINCT, "all", "error_all", None),
         (SHARED, "all", "error_all", None),

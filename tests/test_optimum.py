@@ -1,4 +1,4 @@
-"""Relaxed centralized optimum (MODEL §4, §7.2, §7.4) and the exact lattice optimum (§7.3)."""
+"""Relaxed centralized optimum (docs/model.md §4, §7.2, §7.4) and exact lattice optimum (§7.3)."""
 
 import jax
 import numpy as np
@@ -104,3 +104,41 @@ def test_gradient_ascent_is_feasible_and_near_optimal_on_r2(r2_problem):
     assert result["continuous_team_reward"] <= bound
     level = result["power_level"]
     assert level.shape == (2, 2) and level.min() >= 0 and level.max() <= cfg.num_power_levels
+
+
+@pytest.mark.parametrize("mu_mode", ["error_all", "strict"])
+@pytest.mark.parametrize("num_uavs, num_users, drop", [(1, 3, 0), (2, 3, 1), (3, 3, 2), (2, 4, 3)])
+def test_subset_dp_equals_the_enumeration(mu_mode, num_uavs, num_users, drop):
+    cfg = jaxuav.EnvConfig(num_uavs=num_uavs, num_users=num_users, num_pilots=2, mu_mode=mu_mode)
+    params = jaxuav.default_params(cfg, key=jax.random.key(100 + drop))
+    dp = optimum.relaxed_optimum(params, cfg)
+    enum = optimum.relaxed_optimum(params, cfg, method="enumerate")
+    assert dp["log2_distance_sum"] == pytest.approx(enum["log2_distance_sum"], abs=1e-6)
+    assert dp["interference_free_per_step"] == pytest.approx(
+        enum["interference_free_per_step"], rel=1e-5
+    )
+    assert dp["full_eq4_per_step"] == pytest.approx(enum["full_eq4_per_step"], rel=1e-4)
+
+
+def test_fast_subset_solver_matches_the_fine_grid():
+    rng = np.random.default_rng(0)
+    users = rng.uniform(0, 500, (5, 2))
+    values, positions = optimum.subset_single_drone_values(users, 100.0, 500.0)
+    for mask in (0b00111, 0b11010, 0b11111, 0b10101):
+        members = users[[g for g in range(5) if mask >> g & 1]]
+        _, grid_value = optimum.best_single_drone_position(members, 100.0, 500.0)
+        assert values[mask] <= grid_value + 1e-7
+        assert values[mask] == pytest.approx(grid_value, abs=1e-6)
+        recomputed = optimum.log_distance_sum(positions[mask], members, 100.0)
+        assert recomputed == pytest.approx(values[mask], abs=1e-9)
+
+
+def test_partition_dp_uses_at_most_the_drones():
+    # Three users, one drone: a single group; values make a split cheaper if allowed.
+    values = np.array([0.0, 1.0, 1.0, 5.0, 1.0, 5.0, 5.0, 9.0])
+    value, groups = optimum.best_partition(values, 3, 1)
+    assert value == 9.0 and groups == [0b111]
+    value, groups = optimum.best_partition(values, 3, 3)
+    assert value == 3.0 and groups == [0b001, 0b010, 0b100]
+    value, groups = optimum.best_partition(values, 3, 2)
+    assert value == 6.0 and len(groups) == 2

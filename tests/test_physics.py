@@ -1,4 +1,4 @@
-"""Physics against MODEL.md §7.1-§7.2 reference numbers and the §1.8 properties."""
+"""Physics against docs/model.md §7.1-§7.2 reference numbers and the §1.8 properties."""
 
 import jax
 import jax.numpy as jnp
@@ -104,7 +104,7 @@ def test_power_budget_scales_only_rows_over_budget():
     np.testing.assert_allclose(scaled, [[0.25, 0.25], [0.1, 0.2], [0.0, 0.0]], rtol=1e-6)
 
 
-# ---------------------------------------------------------------- properties (MODEL §1.8)
+# ---------------------------------------------------------------- properties (docs/model.md §1.8)
 
 coord = st.floats(0.0, 500.0, allow_nan=False)
 

@@ -141,13 +141,15 @@ def test_placement_errors_name_the_field_and_the_range():
         sharding.initialize("localhost", 2, 0)
 
 
-def test_cli_refuses_partial_process_flags(tmp_path):
-    from train.cli import main
+def test_cli_refuses_partial_process_flags(tmp_path, capsys):
+    from train.dqn import main
 
-    with pytest.raises(SystemExit, match="go together"):
-        main(["--preset", "tiny", "--coordinator", "127.0.0.1:1", "--out", str(tmp_path)])
-    with pytest.raises(SystemExit, match="devices=9 is out of range"):
-        main(["--preset", "tiny", "--devices", "9", "--out", str(tmp_path)])
-    with pytest.raises(SystemExit, match="stop_after_chunks=0 is out of range"):
-        main(["--preset", "tiny", "--stop-after-chunks", "0", "--out", str(tmp_path)])
+    for flags, message in (
+        (["--coordinator", "127.0.0.1:1"], "go together"),
+        (["--devices", "9"], "devices=9 is out of range"),
+        (["--stop-after-chunks", "0"], "stop_after_chunks=0 is out of range"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["--preset", "tiny", *flags, "--out", str(tmp_path)])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # refused before a run directory was made

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from figures.sweep import read_csv as read_sweep_csv
 from train import sweep
 
 
@@ -27,7 +28,7 @@ def test_sweep_writes_csv_and_figure_with_ordered_bounds(tmp_path):
     )
     out = tmp_path / "users"
     assert (out / "sweep.png").stat().st_size > 0 and (out / "sweep.json").exists()
-    table = sweep.read_csv(out / "sweep.csv")
+    table = read_sweep_csv(out / "sweep.csv")
     assert [r["num_users"] for r in table] == [1.0, 2.0]
     for row, written in zip(rows, table, strict=True):
         bound = row["relaxed_interference_free"]
@@ -39,11 +40,12 @@ def test_sweep_writes_csv_and_figure_with_ordered_bounds(tmp_path):
         for name in ("best_response", "gradient_ascent", "dqn_greedy_max"):
             assert row[name] <= exact + 1e-4, name
         assert row["dqn_greedy_min"] <= row["dqn_greedy_mean"] <= row["dqn_greedy_max"]
-    with pytest.raises(SystemExit, match="already exists"):
+    with pytest.raises(SystemExit) as exit_info:
         sweep.main(
             ["--preset", "tiny", "--out", str(tmp_path), "--axis", "users"]
             + ["--values", "1", "--name", "users"]
         )
+    assert exit_info.value.code == 2
 
 
 @pytest.mark.parametrize(
@@ -54,7 +56,8 @@ def test_sweep_writes_csv_and_figure_with_ordered_bounds(tmp_path):
         (["--axis", "noise_w", "--values", "-1"], "noise_w"),
     ],
 )
-def test_bad_sweep_values_are_refused_before_any_work(tmp_path, extra, message):
-    with pytest.raises(SystemExit, match=message):
+def test_bad_sweep_values_are_refused_before_any_work(tmp_path, extra, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
         sweep.main(["--preset", "tiny", "--out", str(tmp_path), *extra])
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())

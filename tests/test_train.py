@@ -16,11 +16,12 @@ import numpy as np
 import pytest
 
 import jaxuav
-from train import cli, driver, replay
+from train import dqn as cli
+from train import driver, replay
 from train.config import DQNConfig, preset
-from train.dqn import epsilon, make_chunk, make_train, seed_keys
 from train.evaluate import evaluate
 from train.evaluate import main as evaluate_main
+from train.learner import epsilon, make_chunk, make_train, seed_keys
 from train.network import OneHotDense
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -158,7 +159,7 @@ def test_metrics_shapes(tiny_runs):
     assert np.all(np.diff(np.asarray(metrics["epsilon"]), axis=1) < 0)
 
 
-def test_cli_end_to_end_and_no_silent_overwrite(tmp_path):
+def test_cli_end_to_end_and_no_silent_overwrite(tmp_path, capsys):
     argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "4", "--episode-length", "30"]
     argv += ["--out", str(tmp_path), "--name", "run", "--no-progress"]
     summary = cli.main(argv)
@@ -183,25 +184,27 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path):
         rtol=2e-5,
     )
     before = (run_dir / "metrics.npz").read_bytes()
-    with pytest.raises(SystemExit, match="already exists"):
+    with pytest.raises(SystemExit):
         cli.main(argv)
+    assert "already exists" in capsys.readouterr().err
     assert (run_dir / "metrics.npz").read_bytes() == before
     cli.main(argv + ["--overwrite", "--no-plot"])
     result = evaluate(run_dir)
-    assert len(result["greedy_mean_reward_per_step_per_seed"]) == 2
+    assert len(result["mean_reward_per_step_per_seed"]) == 2
     # ε-greedy play: ε = 0 is the greedy result, ε = 1 a random walk (another result).
-    same = evaluate(run_dir, epsilon=0.0)["greedy_mean_reward_per_step_per_seed"]
-    assert same == result["greedy_mean_reward_per_step_per_seed"]
-    random_walk = evaluate(run_dir, epsilon=1.0)["greedy_mean_reward_per_step_per_seed"]
-    assert random_walk != result["greedy_mean_reward_per_step_per_seed"]
+    same = evaluate(run_dir, epsilon=0.0)["mean_reward_per_step_per_seed"]
+    assert same == result["mean_reward_per_step_per_seed"]
+    random_walk = evaluate(run_dir, epsilon=1.0)["mean_reward_per_step_per_seed"]
+    assert random_walk != result["mean_reward_per_step_per_seed"]
     projected = evaluate_main([str(run_dir), "--epsilon-at-episode", "50000"])
     config = DQNConfig.from_dict(json.loads((run_dir / "manifest.json").read_text())["config"])
     expected = config.eps_end + (config.eps_start - config.eps_end) * np.exp(
         -config.eps_decay * 50000 * config.steps_per_episode
     )
     assert projected["epsilon"] == pytest.approx(expected, rel=1e-5)
-    with pytest.raises(SystemExit, match="epsilon=2.0 is out of range"):
+    with pytest.raises(SystemExit):
         evaluate_main([str(run_dir), "--epsilon", "2"])
+    assert "epsilon=2.0 is out of range" in capsys.readouterr().err
 
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):
@@ -247,10 +250,10 @@ def test_greedy_policy_learns_the_tiny_config(tmp_path):
     cfg = tiny()
     metrics = driver.run(cfg, tmp_path / "learn", num_seeds=2, progress=False)[1]
     assert metrics["team_reward"].shape == (2, cfg.num_episodes)
-    best_per_step = 18.779542  # MODEL §7.1 R1: drone above the user at 0.5 W
+    best_per_step = 18.779542  # docs/model.md §7.1 R1: drone above the user at 0.5 W
     result = evaluate(tmp_path / "learn")
-    final = np.asarray(result["greedy_final_reward_per_step_per_seed"])
-    mean = np.asarray(result["greedy_mean_reward_per_step_per_seed"])
+    final = np.asarray(result["final_reward_per_step_per_seed"])
+    mean = np.asarray(result["mean_reward_per_step_per_seed"])
     assert np.all(final >= 0.9 * best_per_step), final
     assert np.all(mean >= 0.85 * best_per_step), mean
 
@@ -342,13 +345,13 @@ def test_target_network_syncs_on_schedule(unit, every):
 def test_quick_preset_reaches_a_stated_fraction_of_the_exact_optimum(tmp_path):
     """2 drones x 2 users x 2 pilots, quick preset (about 4 min): greedy >= 85 % of exact."""
     from jaxuav import optimum
-    from train.dqn import make_env
+    from train.learner import make_env
 
     cfg = preset("quick")
     driver.run(cfg, tmp_path / "quick", num_seeds=2, progress=False)
     _, env_params = make_env(cfg)
     exact = optimum.exact_lattice_optimum(env_params, cfg.env)["team_reward"]
-    greedy = np.asarray(evaluate(tmp_path / "quick")["greedy_mean_reward_per_step_per_seed"])
+    greedy = np.asarray(evaluate(tmp_path / "quick")["mean_reward_per_step_per_seed"])
     assert np.all(greedy >= 0.85 * exact), greedy / exact
 
 

@@ -16,7 +16,7 @@ OPTIMIZERS = ("adam", "adam_dense", "sparse_adam")
 
 @dataclasses.dataclass(frozen=True)
 class DQNConfig:
-    """One training run. Defaults are the paper's (seed Table II, MODEL.md §5).
+    """One training run. Defaults are the paper's (seed Table II, docs/model.md §5).
 
     Attributes:
       env: the static environment configuration (2 drones, 2 users, 2 pilots, n = 3).

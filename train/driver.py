@@ -9,7 +9,7 @@ result is bit-identical to an uninterrupted run (tested with SIGKILL).
 
 from __future__ import annotations
 
-import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -21,7 +21,7 @@ import numpy as np
 
 from train import io, sharding
 from train.config import DQNConfig
-from train.dqn import make_chunk, seed_keys, steady_chunk
+from train.learner import make_chunk, seed_keys, steady_chunk
 
 
 class Progress:
@@ -72,7 +72,7 @@ def compiled_chunk(config: DQNConfig, mesh=None):
     jitted_init = jax.jit(jax.vmap(init_from_key_data))
     # The carry is donated: each chunk updates weights, moments and memories in place.
     # Two programs, each compiled when first needed: the lazy optimiser's steady phase
-    # is compiled without its earlier phases' branches (see dqn.steady_chunk).
+    # is compiled without its earlier phases' branches (see learner.steady_chunk).
     compiled = {
         steady: jax.jit(
             jax.vmap(
@@ -133,6 +133,36 @@ def carry_template(config: DQNConfig, num_seeds: int):
     return jax.eval_shape(jax.vmap(init), seed_keys(0, num_seeds))
 
 
+#: A run holds its carry about three times at a chunk's end: on the device, as the
+#: host copy for the checkpoint, and as the checkpoint's serialised bytes.
+CARRY_COPIES = 3
+
+
+def physical_memory_bytes() -> int:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(config: DQNConfig, num_seeds: int, limit_bytes: int | None = None) -> int:
+    """The carry's size in bytes; ``ValueError`` if a run would not fit in memory.
+
+    Computed from the carry's shapes before anything is compiled: the one-hot layer
+    grows as cells × users × pilots × (levels + 1) rows of ``hidden_size`` per agent,
+    beside Adam's two moments and the target network, times seeds.
+    """
+    template = carry_template(config, num_seeds)
+    size = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(template))
+    limit = physical_memory_bytes() if limit_bytes is None else limit_bytes
+    if CARRY_COPIES * size > limit:
+        raise ValueError(
+            f"the training state of {num_seeds} seed(s) is {size / 2**30:.1f} GiB "
+            f"(one-hot layer {config.env.num_states} states x hidden_size={config.hidden_size}"
+            f" per agent, with Adam's moments and the target network); a run needs about "
+            f"{CARRY_COPIES}x that and this machine has {limit / 2**30:.1f} GiB: use "
+            "obs_mode='features', a smaller hidden_size or fewer seeds"
+        )
+    return size
+
+
 def write_manifest(run_dir: Path, config: DQNConfig, base_seed: int, num_seeds: int, **extra):
     manifest = {
         "config": config.to_dict(),
@@ -164,7 +194,10 @@ def _train_loop(config, run_dir, carry, done, metrics, manifest, run_seeds, prog
         checkpoint = io.tree_to_arrays(sharding.to_host(carry))
         if writer:
             io.atomic_write_npz(run_dir / "metrics.npz", metrics)
-            io.atomic_write_npz(run_dir / "checkpoint.npz", checkpoint)
+            latest = run_dir / "checkpoint.npz"
+            if latest.exists():  # one damaged write never loses the run
+                os.replace(latest, run_dir / "checkpoint.prev.npz")
+            io.atomic_write_npz(latest, checkpoint)
             manifest["episodes_done"] = done
             io.atomic_write_json(run_dir / "manifest.json", manifest)
         if progress is not None:
@@ -193,6 +226,7 @@ def run(
     ``mesh`` shards the seeds over devices (and processes); only process 0 writes.
     """
     sharding.check_seeds(num_seeds, mesh)
+    check_memory(config, num_seeds)
     run_dir = Path(run_dir)
     placement = _placement(mesh)
     writer = sharding.is_writer()
@@ -218,8 +252,17 @@ def _placement(mesh) -> dict:
 
 
 def load_run(run_dir: Path) -> tuple[DQNConfig, dict]:
-    manifest = json.loads((Path(run_dir) / "manifest.json").read_text())
-    return DQNConfig.from_dict(manifest["config"]), manifest
+    """A run's config and manifest; :class:`train.io.RunFileError` if it is not a run."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise io.RunFileError(f"run directory {run_dir} does not exist")
+    manifest = io.load_json(run_dir / "manifest.json")
+    try:
+        return DQNConfig.from_dict(manifest["config"]), manifest
+    except (KeyError, TypeError) as err:
+        raise io.RunFileError(
+            f"{run_dir / 'manifest.json'} does not hold a jaxuav run config ({err})"
+        ) from None
 
 
 def resume(run_dir: Path, progress: bool = True, stop_after_chunks: int | None = None, mesh=None):
@@ -235,7 +278,7 @@ def resume(run_dir: Path, progress: bool = True, stop_after_chunks: int | None =
     checkpoint = run_dir / "checkpoint.npz"
     if checkpoint.exists():
         template = carry_template(config, manifest["num_seeds"])
-        host_carry = io.arrays_to_tree(template, io.load_npz(checkpoint))
+        host_carry = io.arrays_to_tree(template, io.load_npz(checkpoint), str(checkpoint))
         done = int(np.asarray(host_carry.episode)[0])
         carry = sharding.place(host_carry, mesh)
         # metrics.npz is written before checkpoint.npz, so it may hold one chunk more.

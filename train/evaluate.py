@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import flax.serialization
@@ -18,11 +17,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from train import driver, io
-from train.dqn import epsilon as dqn_epsilon
-from train.dqn import make_env, make_network
+from train.errors import fail
+from train.learner import epsilon as dqn_epsilon
+from train.learner import epsilon_greedy, make_env, make_network
 
 
-def greedy_rollout(config, env, env_params, params, key, num_episodes: int = 1, epsilon=0.0):
+def rollout(config, env, env_params, params, key, num_episodes: int = 1, epsilon=0.0):
     """One seed's play: per-step team reward ``[episodes * length]`` and final info.
 
     Greedy by default; ``epsilon > 0`` plays ε-greedy with a fixed ε (the training
@@ -36,10 +36,7 @@ def greedy_rollout(config, env, env_params, params, key, num_episodes: int = 1, 
         obs, state = carry
         key_step, key_explore, key_random = jax.random.split(key_t, 3)
         q = jax.vmap(network.apply)(params, obs)
-        action = jnp.argmax(q, axis=-1).astype(jnp.int32)
-        explore = jax.random.uniform(key_explore, action.shape) < epsilon
-        random_action = jax.random.randint(key_random, action.shape, 0, env.num_actions)
-        action = jnp.where(explore, random_action.astype(jnp.int32), action)
+        action = epsilon_greedy(key_explore, key_random, q, epsilon)
         obs, state, reward, _, _, info = env.step(key_step, state, action, env_params)
         return (obs, state), (info["team_reward"], info["uav_xy_m"], info["power_w"])
 
@@ -57,7 +54,8 @@ def load_params(run_dir: Path):
             params_template, (run_dir / "params.msgpack").read_bytes()
         )
     else:
-        params = io.arrays_to_tree(template, io.load_npz(run_dir / "checkpoint.npz")).params
+        checkpoint = run_dir / "checkpoint.npz"
+        params = io.arrays_to_tree(template, io.load_npz(checkpoint), str(checkpoint)).params
     return config, manifest, params
 
 
@@ -67,15 +65,15 @@ def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict
     keys = jax.random.split(jax.random.key(12345), manifest["num_seeds"])
     env, env_params = make_env(config)
     rollout = jax.jit(
-        jax.vmap(lambda p, k: greedy_rollout(config, env, env_params, p, k, num_episodes, epsilon))
+        jax.vmap(lambda p, k: rollout(config, env, env_params, p, k, num_episodes, epsilon))
     )
     team, xy, power = rollout(params, keys)
     return {
         "run_dir": str(run_dir),
         "episodes": num_episodes,
         "epsilon": epsilon,
-        "greedy_mean_reward_per_step_per_seed": np.asarray(team.mean(axis=1)).tolist(),
-        "greedy_final_reward_per_step_per_seed": np.asarray(team[:, -1]).tolist(),
+        "mean_reward_per_step_per_seed": np.asarray(team.mean(axis=1)).tolist(),
+        "final_reward_per_step_per_seed": np.asarray(team[:, -1]).tolist(),
         "final_uav_xy_m": np.asarray(xy).tolist(),
         "final_power_w": np.asarray(power).tolist(),
     }
@@ -103,7 +101,7 @@ def main(argv=None) -> dict:
         step = args.epsilon_at_episode * config.steps_per_episode
         epsilon = float(dqn_epsilon(config, jnp.asarray(step, jnp.float32)))
     if not 0.0 <= epsilon <= 1.0:
-        sys.exit(f"error: epsilon={epsilon} is out of range: allowed [0, 1]")
+        fail(f"epsilon={epsilon} is out of range: allowed [0, 1]")
     result = evaluate(args.run_dir, args.episodes, epsilon)
     print(json.dumps(result))
     return result

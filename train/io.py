@@ -24,6 +24,7 @@ import os
 import platform
 import subprocess
 import tempfile
+import zipfile
 from pathlib import Path
 
 import flax
@@ -33,10 +34,22 @@ import numpy as np
 import optax
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a fsynced temporary file and a rename.
+
+    The file gets the mode an ordinary ``open`` would give it (0666 less the umask), not
+    the 0600 of a temporary file, so colleagues on a shared filesystem can read a run.
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -65,9 +78,36 @@ def atomic_write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+class RunFileError(ValueError):
+    """A run file that is missing, damaged or of another format; the message says which."""
+
+
 def load_npz(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path) as f:
-        return {k: f[k] for k in f.files}
+    path = Path(path)
+    if not path.exists():
+        raise RunFileError(f"{path} does not exist")
+    try:
+        with np.load(path) as f:
+            return {k: f[k] for k in f.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as err:
+        raise RunFileError(
+            f"{path} is damaged ({type(err).__name__}: {err}); restart the run with "
+            "--overwrite, or resume from the previous checkpoint: "
+            f"cp {path.parent / 'checkpoint.prev.npz'} {path.parent / 'checkpoint.npz'}"
+        ) from None
+
+
+def load_json(path: Path) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise RunFileError(f"{path} does not exist: is {path.parent} a run directory?")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise RunFileError(
+            f"{path} is damaged ({type(err).__name__}: {err}); restart the run into a new "
+            "directory (its config is in the damaged file)"
+        ) from None
 
 
 def create_run_dir(path: Path, overwrite: bool) -> Path:
@@ -116,26 +156,48 @@ def environment_manifest() -> dict:
     }
 
 
+#: Version of the checkpoint layout; a checkpoint of another version is refused.
+CHECKPOINT_FORMAT = 2
+_FORMAT_KEY = "__format__"
+
+
 def tree_to_arrays(tree) -> dict[str, np.ndarray]:
-    """Flatten a pytree to ``{"leaf_00000": array, ...}`` in treedef order."""
-    return {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(tree))}
+    """Flatten a pytree to ``{path: array}`` with named keys (``.params['params']...``).
+
+    A format version is stored beside the leaves, so a changed training state is
+    refused on load instead of being read into the wrong fields.
+    """
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    arrays = {jax.tree_util.keystr(path): np.asarray(x) for path, x in leaves}
+    arrays[_FORMAT_KEY] = np.asarray(CHECKPOINT_FORMAT)
+    return arrays
 
 
-def arrays_to_tree(template, arrays: dict[str, np.ndarray]):
+def arrays_to_tree(template, arrays: dict[str, np.ndarray], source="checkpoint"):
     """Inverse of :func:`tree_to_arrays` given a template with the same structure."""
-    leaves, treedef = jax.tree.flatten(template)
-    if len(arrays) != len(leaves):
-        raise ValueError(
-            f"checkpoint has {len(arrays)} leaves, the run expects {len(leaves)}: "
-            "was it written by another configuration?"
+    version = int(arrays[_FORMAT_KEY]) if _FORMAT_KEY in arrays else 1
+    if version != CHECKPOINT_FORMAT:
+        raise RunFileError(
+            f"{source} has format {version}, this version of jaxuav reads format "
+            f"{CHECKPOINT_FORMAT}: resume it with the jaxuav version that wrote it"
+        )
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    names = [jax.tree_util.keystr(path) for path, _ in leaves]
+    stored = set(arrays) - {_FORMAT_KEY}
+    missing, unexpected = sorted(set(names) - stored), sorted(stored - set(names))
+    if missing or unexpected:
+        raise RunFileError(
+            f"{source} does not match this run's training state: missing {missing[:3]}"
+            f"{' …' if len(missing) > 3 else ''}, unexpected {unexpected[:3]}"
+            f"{' …' if len(unexpected) > 3 else ''}; was it written by another configuration?"
         )
     restored = []
-    for i, leaf in enumerate(leaves):
-        value = arrays[f"leaf_{i:05d}"]
+    for name, (_, leaf) in zip(names, leaves, strict=True):
+        value = arrays[name]
         if value.shape != leaf.shape or value.dtype != leaf.dtype:
-            raise ValueError(
-                f"checkpoint leaf {i} is {value.dtype}{list(value.shape)}, "
+            raise RunFileError(
+                f"{source} entry {name} is {value.dtype}{list(value.shape)}, "
                 f"expected {leaf.dtype}{list(leaf.shape)}"
             )
         restored.append(jax.numpy.asarray(value))
-    return jax.tree.unflatten(treedef, restored)
+    return jax.tree_util.tree_unflatten(treedef, restored)

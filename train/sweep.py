@@ -5,7 +5,7 @@ For every configuration of one swept axis this measures, per step of an episode:
 * the relaxed centralized bound (interference-free, the paper's benchmark; and
   full eq. (4) at the same positions) — :func:`jaxuav.optimum.relaxed_optimum`;
 * the exact lattice optimum, where the enumeration fits
-  (:data:`EXACT_LIMIT` candidates), else left empty;
+  (:data:`train.references.EXACT_LIMIT` candidates), else left empty;
 * the best-response and gradient-ascent heuristics (feasible lower bounds);
 * the DQN: ``--preset`` trained for ``--episodes`` episodes per seed, then its
   greedy policy played for one episode (ε = 0), mean team reward per step.
@@ -36,19 +36,17 @@ import jax
 import numpy as np
 
 import jaxuav
-from jaxuav import optimum
 from train import io
 from train.config import OPTIMIZERS, PRESETS, preset
-from train.dqn import make_chunk, seed_keys
-from train.evaluate import greedy_rollout
+from train.errors import fail
+from train.evaluate import rollout
+from train.learner import make_chunk, seed_keys
+from train.references import reference_values
 
 #: Axes whose values go into EnvParams (vmapped) or into the EnvConfig shapes (looped).
 PARAM_AXES = ("antennas", "noise_w", "p_max_w")
 SHAPE_AXES = ("pilots", "users")
 AXES = PARAM_AXES + SHAPE_AXES
-
-#: Exact enumeration is run up to this many candidates (about 1 s per 4e6 here).
-EXACT_LIMIT = 2e7
 
 COLUMNS = (
     "axis",
@@ -132,7 +130,7 @@ def train_and_play(points: list[Point], num_seeds: int, base_seed: int) -> np.nd
         def one(key, play_key, env_params, config=config, env=env):
             init, run = make_chunk(config, env, env_params)
             carry, _ = run(init(key), config.num_episodes)
-            team, _, _ = greedy_rollout(config, env, env_params, carry.params, play_key)
+            team, _, _ = rollout(config, env, env_params, carry.params, play_key)
             return team.mean()
 
         per_seed = jax.vmap(one, in_axes=(0, 0, None))
@@ -151,22 +149,14 @@ def _shape_key(config) -> str:
 
 def bounds_and_heuristics(point: Point, key: jax.Array) -> dict:
     """Relaxed bounds, the exact optimum where enumerable, and both heuristics (per step)."""
-    cfg, params = point.config.env, point.params
-    relaxed = optimum.relaxed_optimum(params, cfg)
-    row = {
-        "relaxed_interference_free": relaxed["interference_free_per_step"],
-        "relaxed_full_eq4": relaxed["full_eq4_per_step"],
-        "exact_lattice": None,
+    ref = reference_values(point.params, point.config.env, key)
+    return {
+        "relaxed_interference_free": ref["relaxed_interference_free_per_step"],
+        "relaxed_full_eq4": ref["relaxed_full_eq4_per_step"],
+        "exact_lattice": ref["exact_lattice_per_step"],
+        "best_response": ref["best_response_per_step"],
+        "gradient_ascent": ref["gradient_ascent_per_step"],
     }
-    try:
-        exact = optimum.exact_lattice_optimum(params, cfg, max_enumeration=EXACT_LIMIT)
-        row["exact_lattice"] = exact["team_reward"]
-    except ValueError:
-        pass  # too many candidates: the heuristics are the lower bounds here
-    key_br, key_ga = jax.random.split(key)
-    row["best_response"] = optimum.best_response(params, cfg, key_br)["team_reward"]
-    row["gradient_ascent"] = optimum.gradient_ascent(params, cfg, key_ga)["team_reward"]
-    return row
 
 
 def run_sweep(args) -> list[dict]:
@@ -236,15 +226,6 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     io.atomic_write_bytes(path, buffer.getvalue().encode())
 
 
-def read_csv(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    for row in rows:
-        for k in COLUMNS[1:]:
-            row[k] = float(row[k]) if row[k] != "" else None
-    return rows
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m train.sweep", description=__doc__.splitlines()[0])
     p.add_argument("--axis", required=True, choices=AXES)
@@ -266,12 +247,12 @@ def main(argv=None) -> list[dict]:
     args = build_parser().parse_args(argv)
     args.name = args.name or args.axis
     if args.seeds < 1:
-        sys.exit(f"error: seeds={args.seeds} is out of range: allowed an integer >= 1")
+        fail(f"seeds={args.seeds} is out of range: allowed an integer >= 1")
     try:
         build_points(args)  # every configuration is validated before any work
         return run_sweep(args)
     except (ValueError, FileExistsError) as err:
-        sys.exit(f"error: {err}")
+        fail(f"{err}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,120 @@
+"""Bad input ends in a one-line error naming the field or file, exit status 2, nothing written."""
+
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from train import dqn as cli
+from train import driver, io
+
+TINY = ["--preset", "tiny", "--episodes", "2", "--chunk-episodes", "1", "--episode-length", "20"]
+
+
+def run_cli(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == 2
+    assert len(err.splitlines()) == 1 and err.startswith("error: "), err
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize(
+    "flags, field",
+    [(["--seeds", "0"], "seeds=0"), (["--episodes", "-5"], "num_episodes=-5")],
+)
+def test_bad_numbers_are_refused_before_anything_is_written(flags, field, tmp_path, capsys):
+    err = run_cli(["--preset", "tiny", "--out", str(tmp_path), "--name", "r", *flags], capsys)
+    assert field in err and ">= 1" in err
+    assert not (tmp_path / "r").exists()
+
+
+def test_resume_of_a_missing_directory(tmp_path, capsys):
+    err = run_cli(["--resume", str(tmp_path / "does-not-exist")], capsys)
+    assert "does-not-exist" in err and "does not exist" in err
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    cli.main([*TINY, "--out", str(out), "--name", "run", "--no-plot", "--no-progress"])
+    return out / "run"
+
+
+def test_run_files_honour_the_umask(finished_run):
+    mask = os.umask(0)
+    os.umask(mask)
+    for name in ("manifest.json", "metrics.npz", "checkpoint.npz", "params.msgpack"):
+        mode = stat.S_IMODE(os.stat(finished_run / name).st_mode)
+        assert mode == 0o666 & ~mask, (name, oct(mode))
+
+
+def test_previous_checkpoint_is_kept(finished_run):
+    prev = io.load_npz(finished_run / "checkpoint.prev.npz")
+    latest = io.load_npz(finished_run / "checkpoint.npz")
+    assert int(np.asarray(prev[".episode"]).ravel()[0]) == 1
+    assert int(np.asarray(latest[".episode"]).ravel()[0]) == 2
+
+
+def test_checkpoint_keys_are_named_and_versioned(finished_run):
+    arrays = io.load_npz(finished_run / "checkpoint.npz")
+    assert int(arrays["__format__"]) == io.CHECKPOINT_FORMAT
+    assert ".params['params']['input']['kernel']" in arrays
+    config, manifest = driver.load_run(finished_run)
+    template = driver.carry_template(config, manifest["num_seeds"])
+    renamed = dict(arrays)
+    renamed[".params['params']['hidden']['kernel']"] = renamed.pop(
+        ".params['params']['input']['kernel']"
+    )
+    with pytest.raises(io.RunFileError, match="does not match"):
+        io.arrays_to_tree(template, renamed)
+    old = {k: v for k, v in arrays.items() if k != "__format__"}
+    with pytest.raises(io.RunFileError, match="format 1"):
+        io.arrays_to_tree(template, old)
+
+
+def _copy_run(src, dst):
+    dst.mkdir()
+    for f in src.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    return dst
+
+
+def test_truncated_checkpoint_names_the_file_and_the_way_out(finished_run, tmp_path, capsys):
+    run = _copy_run(finished_run, tmp_path / "run")
+    data = (run / "checkpoint.npz").read_bytes()
+    (run / "checkpoint.npz").write_bytes(data[: len(data) // 2])
+    manifest = (run / "manifest.json").read_bytes()
+    err = run_cli(["--resume", str(run), "--no-plot", "--no-progress"], capsys)
+    assert "checkpoint.npz is damaged" in err and "checkpoint.prev.npz" in err
+    assert (run / "manifest.json").read_bytes() == manifest  # nothing written
+
+
+def test_damaged_manifest_names_the_file(finished_run, tmp_path, capsys):
+    run = _copy_run(finished_run, tmp_path / "run")
+    (run / "manifest.json").write_text('{"config": {')
+    err = run_cli(["--resume", str(run)], capsys)
+    assert "manifest.json is damaged" in err
+
+
+def test_a_run_too_large_for_memory_is_refused(tmp_path, capsys):
+    # 5 m lattice: 10 201 cells x 8 users x 6 pilots x 6 levels = 2.9 M one-hot rows.
+    flags = ["--preset", "quick", "--uavs", "2", "--users", "8", "--pilots", "6"]
+    flags += ["--levels", "5", "--lattice-spacing", "5", "--no-reference"]
+    err = run_cli([*flags, "--out", str(tmp_path), "--name", "big"], capsys)
+    assert "GiB" in err and "obs_mode='features'" in err and "hidden_size" in err
+    assert not (tmp_path / "big").exists()
+
+
+def test_memory_estimate_is_the_carry_size():
+    from train.config import preset
+
+    cfg = preset("tiny")
+    size = driver.check_memory(cfg, 2)
+    rows = cfg.env.num_states * cfg.hidden_size
+    assert size > 2 * cfg.env.num_uavs * 4 * rows * 4  # weights, 2 moments, target; float32
+    with pytest.raises(ValueError, match="fewer seeds"):
+        driver.check_memory(cfg, 2, limit_bytes=size)

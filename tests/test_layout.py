@@ -1,0 +1,69 @@
+"""The package layout: no import cycles, figures only read files, no pointer outside the repo."""
+
+import ast
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("jaxuav", "train", "figures")
+
+
+def project_imports() -> dict[str, set[str]]:
+    """Module -> project modules it imports, at module level or inside functions."""
+    graph = {}
+    for package in PACKAGES:
+        for path in (ROOT / package).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            graph[module] = list(ast.walk(ast.parse(path.read_text())))
+    modules = set(graph)
+
+    def targets(nodes):
+        # "from pkg import name" imports the module pkg.name when there is one, else pkg.
+        out = set()
+        for node in nodes:
+            if isinstance(node, ast.Import):
+                out |= {alias.name for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                for alias in node.names:
+                    sub = f"{node.module}.{alias.name}"
+                    out.add(sub if sub in modules else node.module)
+        return out
+
+    return {m: {t for t in targets(n) if t in modules and t != m} for m, n in graph.items()}
+
+
+def test_no_import_cycles():
+    graph = project_imports()
+    state = {}
+
+    def visit(module, path):
+        state[module] = "open"
+        for target in graph[module]:
+            if state.get(target) == "open":
+                raise AssertionError(" -> ".join([*path, module, target]))
+            if target not in state:
+                visit(target, [*path, module])
+        state[module] = "done"
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [])
+
+
+def test_figures_import_no_trainer_code():
+    graph = project_imports()
+    for module, targets in graph.items():
+        if module.startswith("figures"):
+            assert all(t == "train.io" or t.startswith("figures") for t in targets), targets
+
+
+def test_nothing_points_outside_the_repository():
+    files = subprocess.run(
+        ["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split()
+    marker = "../" + "shared"
+    offenders = [
+        f for f in files if (ROOT / f).is_file() and marker in (ROOT / f).read_text(errors="ignore")
+    ]
+    assert not offenders, offenders
