@@ -211,20 +211,25 @@ def _compiled_quick(optimizer: str):
 
 
 def _quick_episode(optimizer: str, start_episode: int, perturbation: float = 0.0):
-    """Episode 0 of the quick preset, then (if asked) one episode at a later step count.
+    """One episode of the quick preset: episode 0, or a later one after episode 0.
 
-    ``perturbation`` scales every parameter by ``1 + perturbation`` before that episode.
+    For a later episode the Adam step count jumps to the one that episode has in a real
+    run (``with_adam_count``). ``perturbation`` scales every parameter by
+    ``1 + perturbation`` before the measured episode.
     """
     from train.learner import learn_count, seed_keys, with_adam_count
 
     cfg, init, jitted = _compiled_quick(optimizer)
-    carry, metrics = jitted(init(seed_keys(0, 2)), 1, 0)
+
+    def perturbed(carry):
+        return carry.replace(params=jax.tree.map(lambda x: x * (1 + perturbation), carry.params))
+
+    carry = init(seed_keys(0, 2))
     if start_episode:
+        carry, _ = jitted(carry, 1, 0)
         count = learn_count(start_episode * cfg.steps_per_episode, cfg.batch_size)
         carry = with_adam_count(carry, int(count))
-        carry = carry.replace(params=jax.tree.map(lambda x: x * (1 + perturbation), carry.params))
-        carry, metrics = jitted(carry, 1, start_episode)
-    return carry, metrics
+    return jitted(perturbed(carry), 1, start_episode)
 
 
 def _param_distance(a, b):
@@ -240,10 +245,29 @@ def _assert_same_metrics(lazy, dense):
         np.testing.assert_allclose(lazy[1][name], dense[1][name], rtol=1e-5, err_msg=name)
 
 
-def test_first_quick_episode_is_dense_adams():
-    lazy, dense = _quick_episode("adam", 0), _quick_episode("adam_dense", 0)
+def _compare(start_episode):
+    lazy = _quick_episode("adam", start_episode)
+    dense = _quick_episode("adam_dense", start_episode)
+    wobble = _quick_episode("adam_dense", start_episode, perturbation=1.2e-7)
     _assert_same_metrics(lazy, dense)
-    assert _param_distance(lazy[0], dense[0]) <= 1e-5
+    distance = _param_distance(lazy[0], dense[0])
+    float32_distance = _param_distance(wobble[0], dense[0])
+    print(
+        f"start {start_episode}: lazy vs dense {distance:.2e}, dense vs 1-ulp dense "
+        f"{float32_distance:.2e}"
+    )
+    return lazy, distance, float32_distance
+
+
+def test_first_quick_episode_is_dense_adams():
+    """The first episode is in the dense phase (optax's Adam on the dense gradient).
+
+    Losses and rewards agree to 1e-5. The parameters agree to 1e-5 where both programs
+    round alike; this preset's training amplifies a one-ulp difference (measured beside,
+    as ``dense vs 1-ulp dense``), so the bound is the larger of 1e-5 and that.
+    """
+    _, distance, float32_distance = _compare(0)
+    assert distance <= max(1e-5, 2 * float32_distance)
 
 
 @pytest.mark.parametrize(
@@ -259,18 +283,7 @@ def test_quick_episode_across_the_lazy_phases_is_dense_adams(start_episode):
     episode up to 1e-3 (relative) away from its unperturbed run. Lazy Adam must stay
     within a few times that distance of dense Adam.
     """
-    lazy = _quick_episode("adam", start_episode)
-    dense = _quick_episode("adam_dense", start_episode)
-    wobble = _quick_episode("adam_dense", start_episode, perturbation=1.2e-7)
-    _assert_same_metrics(lazy, dense)
-    distance, float32_distance = (
-        _param_distance(lazy[0], dense[0]),
-        _param_distance(wobble[0], dense[0]),
-    )
-    print(
-        f"start {start_episode}: lazy vs dense {distance:.2e}, dense vs 1-ulp dense "
-        f"{float32_distance:.2e}"
-    )
+    lazy, distance, float32_distance = _compare(start_episode)
     assert distance <= max(1e-5, 4 * float32_distance)
     count = int(np.asarray(lazy[0].opt_state.count).ravel()[0])
     assert count == start_episode * 200 + 200 - 9

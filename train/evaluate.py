@@ -64,10 +64,10 @@ def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict
     config, manifest, params = load_params(run_dir)
     keys = jax.random.split(jax.random.key(12345), manifest["num_seeds"])
     env, env_params = make_env(config)
-    rollout = jax.jit(
+    play = jax.jit(
         jax.vmap(lambda p, k: rollout(config, env, env_params, p, k, num_episodes, epsilon))
     )
-    team, xy, power = rollout(params, keys)
+    team, xy, power = play(params, keys)
     return {
         "run_dir": str(run_dir),
         "episodes": num_episodes,

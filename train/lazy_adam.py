@@ -60,6 +60,8 @@ TAIL_TOLERANCE = 1e-10
 QUADRATURE_TOLERANCE = 1e-7
 
 KERNEL_PATH = ("params", "input", "kernel")
+#: Static phases code can be compiled for (``None``: branch at run time); see span_phase.
+PHASES = ("dense", "middle", "steady", None)
 
 
 class RowState(NamedTuple):
@@ -183,24 +185,32 @@ class LazyAdam:
         head = self._head.init(_head_of(params))
         return LazyAdamState(jnp.zeros((), jnp.int32), rows, head)
 
-    def read(self, params, state: LazyAdamState, rows, phase_count=None, steady=False) -> Rows:
+    def read(self, params, state: LazyAdamState, rows, phase_count=None, phase=None) -> Rows:
         """The kernel rows ``rows [R]`` and their moments as dense Adam has them now.
 
-        ``steady`` (static) promises that the count is past ``bias_until + 1`` and
-        compiles the table path alone, without phase branches (see :meth:`is_steady`).
+        ``phase`` (static, one of :data:`PHASES`) promises the phase of the count and
+        compiles that phase alone, without branches; ``None`` branches at run time.
         """
         kernel = _get(params, KERNEL_PATH)
         old = Rows(kernel[rows], state.rows.mu[rows], state.rows.nu[rows])
-        return self._catch_up(old, state.rows.last[rows], state.count, phase_count, steady)
+        return self._catch_up(old, state.rows.last[rows], state.count, phase_count, phase)
 
     def is_steady(self, count) -> bool:
-        """Whether every step from Adam step count ``count`` on is in the table phase.
-
-        Code compiled with ``steady=True`` has no branch over the full kernel: a
-        ``lax.cond`` whose branches return the whole kernel and its moments can copy
-        them on every step, which costs as much as dense Adam.
-        """
+        """Whether every step from Adam step count ``count`` on is in the table phase."""
         return count >= self.bias_until + 2
+
+    def span_phase(self, first_count, last_count):
+        """Index into :data:`PHASES` of the steps with counts ``first_count … last_count``.
+
+        ``last_count`` is the count after the last step. Code compiled for one phase has
+        no branch over the full kernel: a ``lax.cond`` whose branches return the whole
+        kernel and its moments can copy them on every step, which costs as much as
+        dense Adam. Spans that cross a phase boundary get index 3 (run-time branches).
+        """
+        dense = last_count <= self.dense_until
+        middle = (first_count >= self.dense_until) & (last_count <= self.bias_until)
+        steady = self.is_steady(first_count)
+        return jnp.where(dense, 0, jnp.where(middle, 1, jnp.where(steady, 2, 3)))
 
     def apply(
         self,
@@ -212,7 +222,8 @@ class LazyAdam:
         head_grads,
         enabled,
         phase_count=None,
-        steady=False,
+        phase=None,
+        kernel_grad=None,
     ):
         """One Adam step; returns ``(params, state)``, both unchanged where ``enabled`` is False.
 
@@ -225,7 +236,9 @@ class LazyAdam:
           head_grads: gradient of every other leaf; the kernel entry is ignored.
           enabled: scalar bool.
           phase_count: the step count as an unbatched value (see the module docstring).
-          steady: static; see :meth:`read`.
+          phase: static; see :meth:`read`.
+          kernel_grad: with ``phase="dense"``, the dense ``[S, H]`` gradient of the kernel
+            in place of ``row_grads`` (then ``current`` and ``row_grads`` are unused).
         """
         count = state.count + enabled.astype(jnp.int32)
         c = state.count if phase_count is None else jnp.asarray(phase_count, jnp.int32)
@@ -237,7 +250,10 @@ class LazyAdam:
         stored = (kernel, state.rows.mu, state.rows.nu, state.rows.last)
 
         def dense(_):
-            grad = jnp.zeros_like(kernel).at[rows].add(row_grads)
+            if kernel_grad is not None:
+                grad = kernel_grad
+            else:
+                grad = jnp.zeros_like(kernel).at[rows].add(row_grads)
             moments = optax.ScaleByAdamState(state.count, state.rows.mu, state.rows.nu)
             adam = optax.scale_by_adam(self.b1, self.b2, self.eps)
             update, moments = adam.update(grad, moments)
@@ -254,13 +270,15 @@ class LazyAdam:
             new_rows = _gated(enabled, new_rows, old_rows)
             return tuple(x.at[rows].set(r) for x, r in zip(stored, new_rows, strict=True))
 
-        if steady:
+        if phase == "dense":
+            kernel, mu, nu, last = dense(None)
+        elif phase in ("middle", "steady"):
             kernel, mu, nu, last = sparse(None)
         else:
             kernel, mu, nu, last = jax.lax.cond(c < self.dense_until, dense, sparse, None)
         params = _set(_with_head(params, head), KERNEL_PATH, kernel)
         state = LazyAdamState(count, RowState(mu, nu, last), head_state)
-        if steady:
+        if phase is not None:  # a phase span never holds the crossing step (span_phase)
             return params, state
         # Leaving the bias-corrected steps, bring every row up to date once, so that the
         # table (which assumes no bias correction) never reaches back into them. c is the
@@ -271,11 +289,11 @@ class LazyAdam:
             lambda: (params, state),
         )
 
-    def materialize(self, params, state: LazyAdamState, phase_count=None, steady=False):
+    def materialize(self, params, state: LazyAdamState, phase_count=None, phase=None):
         """Every row brought up to date: the parameters and moments dense Adam would hold."""
         kernel = _get(params, KERNEL_PATH)
         old = Rows(kernel, state.rows.mu, state.rows.nu)
-        new = self._catch_up(old, state.rows.last, state.count, phase_count, steady)
+        new = self._catch_up(old, state.rows.last, state.count, phase_count, phase)
         rows = RowState(new.mu, new.nu, jnp.full_like(state.rows.last, state.count))
         return _set(params, KERNEL_PATH, new.kernel), state._replace(rows=rows)
 
@@ -291,13 +309,13 @@ class LazyAdam:
         update = mu_hat / (jnp.sqrt(nu_hat) + self.eps)
         return current.kernel + (-self.learning_rate) * update, mu, nu
 
-    def _catch_up(self, old: Rows, last, count, phase_count, steady=False) -> Rows:
+    def _catch_up(self, old: Rows, last, count, phase_count, phase=None) -> Rows:
         """``old`` rows, current as of steps ``last [R]``, brought to step ``count``."""
         skipped = count - last  # [R] k
         c = count if phase_count is None else jnp.asarray(phase_count, jnp.int32)
         # Up to dense_until every row is current; the table needs every row's last step
         # past bias_until, which holds from bias_until + 2 on (see apply).
-        phase = jnp.where(c <= self.dense_until, 0, jnp.where(c <= self.bias_until + 1, 1, 2))
+        index = jnp.where(c <= self.dense_until, 0, jnp.where(c <= self.bias_until + 1, 1, 2))
 
         def current(_):
             return old
@@ -321,9 +339,10 @@ class LazyAdam:
                 (jnp.asarray(self._table_nodes)[idx], jnp.asarray(self._table_weights)[idx])
             )
 
-        if steady:
-            return table(None)
-        return jax.lax.switch(phase, (current, biased, table), None)
+        branches = {"dense": current, "middle": biased, "steady": table}
+        if phase is not None:
+            return branches[phase](None)
+        return jax.lax.switch(index, (current, biased, table), None)
 
     def _row_quadrature(self, last, skipped):
         """Gauss nodes and weights of each row's measure, with its bias corrections."""

@@ -38,7 +38,7 @@ from flax import struct
 import jaxuav
 from train import replay
 from train.config import DQNConfig
-from train.lazy_adam import LazyAdam, LazyAdamState
+from train.lazy_adam import PHASES, LazyAdam, LazyAdamState
 from train.network import QNetwork, q_from_input_rows
 from train.sparse_adam import SparseAdam
 
@@ -184,11 +184,11 @@ def make_chunk(
             episode=jnp.zeros((), jnp.int32),
         )
 
-    def learn(carry: Carry, key: jax.Array, enabled: jax.Array, count: jax.Array, steady: bool):
+    def learn(carry: Carry, key: jax.Array, enabled: jax.Array, count: jax.Array, phase):
         """One Adam step per agent on a fresh minibatch; a no-op where ``enabled`` is False."""
         batch = replay.sample(carry.memory, key, batch_size)
         if config.optimizer == "sparse_adam" or lazy:
-            step = functools.partial(row_step, steady=steady)
+            step = functools.partial(row_step, phase=phase)
             return jax.vmap(step, in_axes=(0, 0, 0, 0, None, None))(
                 carry.params, carry.target_params, carry.opt_state, batch, enabled, count
             )
@@ -206,10 +206,18 @@ def make_chunk(
         opt_state = jax.tree.map(lambda n, o: jnp.where(enabled, n, o), opt_state, carry.opt_state)
         return params, opt_state, loss
 
-    def row_step(params, target_params, opt_state, batch, enabled, count, steady):
+    def row_step(params, target_params, opt_state, batch, enabled, count, phase):
+        if lazy and phase == "dense":
+            # The dense phase is optax's Adam on the dense gradient, as adam_dense.
+            loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch)
+            kernel_grad = grads["params"]["input"]["kernel"]
+            params, opt_state = optimizer.apply(
+                params, opt_state, batch.obs, None, None, grads, enabled, count, phase, kernel_grad
+            )
+            return params, opt_state, loss
         # Differentiate with respect to the gathered rows, never the dense one-hot layer.
         if lazy:
-            current = optimizer.read(params, opt_state, batch.obs, count, steady)
+            current = optimizer.read(params, opt_state, batch.obs, count, phase)
             rows = current.kernel
         else:
             rows = params["params"]["input"]["kernel"][batch.obs]
@@ -233,7 +241,7 @@ def make_chunk(
                 head_grads,
                 enabled,
                 count,
-                steady,
+                phase,
             )
         else:
             params, opt_state = optimizer.apply(
@@ -241,31 +249,31 @@ def make_chunk(
             )
         return params, opt_state, loss
 
-    def q_values(params, opt_state, obs, count, steady):
+    def q_values(params, opt_state, obs, count, phase):
         """Every agent's Q-values ``[A, actions]`` at its observation, rows brought up to date."""
         if not lazy:
             return jax.vmap(network.apply)(params, obs)
 
         def one(params, opt_state, obs):
-            rows = optimizer.read(params, opt_state, obs[None], count, steady).kernel
+            rows = optimizer.read(params, opt_state, obs[None], count, phase).kernel
             return q_from_input_rows(params, rows)[0]
 
         return jax.vmap(one)(params, opt_state, obs)
 
-    def up_to_date(carry: Carry, count, steady: bool = False) -> Carry:
+    def up_to_date(carry: Carry, count, phase=None) -> Carry:
         """The carry with every row of the lazy layer current (a no-op for other optimisers)."""
         if not lazy:
             return carry
-        params, opt_state = jax.vmap(lambda p, s: optimizer.materialize(p, s, count, steady))(
+        params, opt_state = jax.vmap(lambda p, s: optimizer.materialize(p, s, count, phase))(
             carry.params, carry.opt_state
         )
         return carry.replace(params=params, opt_state=opt_state)
 
-    def sync_if(sync, carry: Carry, count, steady: bool) -> Carry:
+    def sync_if(sync, carry: Carry, count, phase) -> Carry:
         """Where ``sync`` (unbatched), bring the online network up to date and copy it."""
 
         def synced():
-            current = up_to_date(carry, count, steady)
+            current = up_to_date(carry, count, phase)
             return current.params, current.opt_state, current.params
 
         params, opt_state, target = jax.lax.cond(
@@ -273,12 +281,12 @@ def make_chunk(
         )
         return carry.replace(params=params, opt_state=opt_state, target_params=target)
 
-    def env_step(carry: Carry, step_number: jax.Array, steady: bool) -> tuple[Carry, dict]:
+    def env_step(carry: Carry, step_number: jax.Array, phase) -> tuple[Carry, dict]:
         key, key_explore, key_random, key_env, key_sample = jax.random.split(
             jax.random.wrap_key_data(carry.key), 5
         )
         count = learn_count(step_number, batch_size)
-        q = q_values(carry.params, carry.opt_state, carry.obs, count, steady)
+        q = q_values(carry.params, carry.opt_state, carry.obs, count, phase)
         action = epsilon_greedy(key_explore, key_random, q, epsilon(config, carry.global_step))
         obs, env_state, reward, terminated, _, info = env.step(
             key_env, carry.env_state, action, env_params
@@ -293,7 +301,7 @@ def make_chunk(
         carry = carry.replace(memory=replay.add(carry.memory, transition))
         # Once the memory holds a batch every step learns (learn gates the first steps).
         can_learn = replay.can_sample(carry.memory, batch_size)
-        params, opt_state, loss = learn(carry, key_sample, can_learn, count, steady)
+        params, opt_state, loss = learn(carry, key_sample, can_learn, count, phase)
         carry = carry.replace(
             params=params,
             opt_state=opt_state,
@@ -307,7 +315,7 @@ def make_chunk(
             # real branch, not a select over every weight on every step.
             sync = (step_number + 1) % config.target_update_every == 0
             count_after = learn_count(step_number + 1, batch_size)
-            carry = sync_if(sync, carry, count_after, steady)
+            carry = sync_if(sync, carry, count_after, phase)
         record = {
             "episode_reward": reward,
             "loss": jnp.where(can_learn, loss, 0.0),
@@ -318,22 +326,22 @@ def make_chunk(
             record["final_uav_xy_m"] = info["uav_xy_m"]
         return carry, record
 
-    def accumulate(loop, step_number, steady):
+    def accumulate(loop, step_number, phase):
         # Running sums in the carry: a fixed, sequential order of additions, so a chunked
         # run reduces exactly like a single scan (a stacked jnp.sum may be reordered).
         carry, sums = loop
-        carry, record = env_step(carry, step_number, steady)
+        carry, record = env_step(carry, step_number, phase)
         sums = {k: (v if k == "final_uav_xy_m" else sums[k] + v) for k, v in record.items()}
         return (carry, sums), None
 
-    def episode(carry: Carry, episode_number: jax.Array, steady: bool):
+    def episode(carry: Carry, episode_number: jax.Array, phase):
         _, record_shape = jax.eval_shape(
-            functools.partial(env_step, steady=steady), carry, episode_number
+            functools.partial(env_step, phase=phase), carry, episode_number
         )
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record_shape)
         length = config.steps_per_episode
         step_numbers = episode_number * length + jnp.arange(length, dtype=jnp.int32)
-        step = functools.partial(accumulate, steady=steady)
+        step = functools.partial(accumulate, phase=phase)
         (carry, sums), _ = jax.lax.scan(step, (carry, zeros), step_numbers)
         learned = sums.pop("learned")
         sums["loss"] = sums["loss"] / jnp.maximum(learned, 1.0)
@@ -344,7 +352,7 @@ def make_chunk(
             # sync episodes instead of a select over all weights every episode.
             sync = (episode_number + 1) % config.target_update_every == 0
             count_after = learn_count((episode_number + 1) * length, batch_size)
-            carry = sync_if(sync, carry, count_after, steady)
+            carry = sync_if(sync, carry, count_after, phase)
         return carry.replace(episode=carry.episode + 1), sums
 
     def run(
@@ -360,10 +368,24 @@ def make_chunk(
         """
         first = jnp.asarray(first_episode, jnp.int32)
         numbers = first + jnp.arange(num_episodes, dtype=jnp.int32)
-        body = functools.partial(episode, steady=steady)
+        if steady or not lazy:
+            body = functools.partial(episode, phase="steady" if steady else None)
+        else:
+            # Each episode runs the code of its optimiser phase: one carry-sized branch
+            # per episode instead of branches over the whole kernel on every step.
+            def body(carry, number):
+                length = config.steps_per_episode
+                span = optimizer.span_phase(
+                    learn_count(number * length, batch_size),
+                    learn_count((number + 1) * length, batch_size),
+                )
+                phases = [functools.partial(episode, phase=p) for p in PHASES]
+                return jax.lax.switch(span, phases, carry, number)
+
         carry, metrics = jax.lax.scan(body, carry, numbers)
         end = (first + num_episodes) * config.steps_per_episode
-        return up_to_date(carry, learn_count(end, batch_size), steady), metrics
+        final_phase = "steady" if steady else None
+        return up_to_date(carry, learn_count(end, batch_size), final_phase), metrics
 
     return init, run
 
