@@ -21,6 +21,9 @@ from train.errors import fail
 from train.learner import epsilon as dqn_epsilon
 from train.learner import epsilon_greedy, make_env, make_network
 
+#: Seed of the key every evaluation plays with (``train.evaluate``, ``train.sweep``).
+EVALUATION_SEED = 12345
+
 
 def rollout(config, env, env_params, params, key, num_episodes: int = 1, epsilon=0.0):
     """One seed's play: per-step team reward ``[episodes * length]`` and final info.
@@ -62,7 +65,7 @@ def load_params(run_dir: Path):
 def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict:
     run_dir = Path(run_dir)
     config, manifest, params = load_params(run_dir)
-    keys = jax.random.split(jax.random.key(12345), manifest["num_seeds"])
+    keys = jax.random.split(jax.random.key(EVALUATION_SEED), manifest["num_seeds"])
     env, env_params = make_env(config)
     play = jax.jit(
         jax.vmap(lambda p, k: rollout(config, env, env_params, p, k, num_episodes, epsilon))

@@ -39,7 +39,7 @@ import jaxuav
 from train import io
 from train.config import OPTIMIZERS, PRESETS, preset
 from train.errors import fail
-from train.evaluate import rollout
+from train.evaluate import EVALUATION_SEED, rollout
 from train.learner import make_chunk, seed_keys
 from train.references import reference_values
 
@@ -118,7 +118,7 @@ def train_and_play(points: list[Point], num_seeds: int, base_seed: int) -> np.nd
     over their stacked params and the seeds.
     """
     keys = seed_keys(base_seed, num_seeds)
-    play_keys = jax.random.split(jax.random.key(12345), num_seeds)
+    play_keys = jax.random.split(jax.random.key(EVALUATION_SEED), num_seeds)
     out = np.zeros((len(points), num_seeds))
     groups: dict = {}
     for i, point in enumerate(points):
