@@ -402,7 +402,3 @@ def _head_of(tree):
 def _with_head(params, head):
     kernel = _get(params, KERNEL_PATH)
     return _set(head, KERNEL_PATH, kernel)
-
-
-def lazy_adam(learning_rate: float) -> LazyAdam:
-    return LazyAdam(learning_rate)
