@@ -191,6 +191,12 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path, capsys):
     cli.main(argv + ["--overwrite", "--no-plot"])
     result = evaluate(run_dir)
     assert len(result["mean_reward_per_step_per_seed"]) == 2
+    np.testing.assert_allclose(
+        result["greedy_final_fraction_of_exact_lattice"],
+        np.asarray(result["greedy_final_reward_per_step_per_seed"])
+        / bench["exact_lattice_per_step"],
+        rtol=1e-6,
+    )
     # ε-greedy play: ε = 0 is the greedy result, ε = 1 a random walk (another result).
     same = evaluate(run_dir, epsilon=0.0)["mean_reward_per_step_per_seed"]
     assert same == result["mean_reward_per_step_per_seed"]

@@ -12,6 +12,7 @@ from jaxuav.config import require, require_choice
 EPS_SCHEDULES = ("exponential", "linear")
 TARGET_UPDATE_UNITS = ("episodes", "steps")
 OPTIMIZERS = ("adam", "adam_dense", "sparse_adam")
+LOSSES = ("squared", "huber")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +40,28 @@ class DQNConfig:
         algorithm: only the first-layer rows in the minibatch are updated, like
         PyTorch's SparseAdam).
       chunk_episodes: episodes per compiled chunk; a checkpoint follows every chunk.
+
+    Learner options beyond the paper, each off by default (the paper's learner is
+    bit-identical with them off; docs/study.md measures what they do):
+
+    Attributes:
+      double_dqn: Double DQN targets (van Hasselt et al. 2016): the online network
+        picks ``argmax_a' Q(s', a')`` and the target network evaluates it.
+      n_step: n-step returns (1 = the paper's one-step target). The return sums at
+        most ``n_step`` rewards and never crosses an episode boundary: an episode's
+        last transition bootstraps from its ``info["final_observation"]`` with
+        ``γ^m``, ``m`` the rewards summed (docs/model.md §5).
+      loss: ``"squared"`` (the paper's mean squared TD error) or ``"huber"``
+        (``optax.huber_loss`` with ``huber_delta``: quadratic within δ of the
+        target, linear beyond; ½ of the squared loss's scale inside).
+      huber_delta: δ of the Huber loss (> 0), used when ``loss="huber"``.
+      target_tau: Polyak factor of the target update, in (0, 1]: every
+        ``target_update_every`` units the target becomes ``τ·online + (1 - τ)·target``;
+        1 is the paper's hard copy.
+      exploring_starts: train from random distinct drone start points on the
+        lattice (the env's ``start="random"``) while ``train.evaluate``, the
+        references and the saved config keep ``env.start``: the learner sees every
+        region of the area instead of the paths from the fixed corners.
     """
 
     env: jaxuav.EnvConfig = jaxuav.EnvConfig()
@@ -58,6 +81,12 @@ class DQNConfig:
     target_update_unit: str = "episodes"
     optimizer: str = "adam"
     chunk_episodes: int = 100
+    double_dqn: bool = False
+    n_step: int = 1
+    loss: str = "squared"
+    huber_delta: float = 1.0
+    target_tau: float = 1.0
+    exploring_starts: bool = False
 
     def __post_init__(self):
         if isinstance(self.env, dict):
@@ -101,6 +130,32 @@ class DQNConfig:
             self.optimizer,
             "'adam' with obs_mode='features' (sparse_adam updates rows of the one-hot layer)",
         )
+        for name in ("double_dqn", "exploring_starts"):
+            require(
+                isinstance(getattr(self, name), bool), name, getattr(self, name), "True or False"
+            )
+        require(
+            isinstance(self.n_step, int) and 1 <= self.n_step <= self.buffer_size,
+            "n_step",
+            self.n_step,
+            f"an integer in [1, buffer_size={self.buffer_size}]",
+        )
+        require_choice("loss", self.loss, LOSSES)
+        require(
+            math.isfinite(self.huber_delta) and self.huber_delta > 0,
+            "huber_delta",
+            self.huber_delta,
+            "a float > 0",
+        )
+        require(0 < self.target_tau <= 1, "target_tau", self.target_tau, "(0, 1]")
+        if self.exploring_starts:
+            require(
+                self.env.num_uavs <= self.env.num_cells,
+                "exploring_starts",
+                self.exploring_starts,
+                f"False with more drones ({self.env.num_uavs}) than lattice points "
+                f"({self.env.num_cells})",
+            )
         require(self.users_seed >= 0, "users_seed", self.users_seed, ">= 0")
         require(
             self.num_antennas == int(self.num_antennas) and self.num_antennas > self.env.num_pilots,
@@ -157,10 +212,37 @@ def _tiny() -> DQNConfig:
     )
 
 
+def _tuned() -> DQNConfig:
+    # Chosen by the study (docs/study.md). Feature observations: position generalises
+    # across the lattice, so what a drone learns near a user carries to the cells on the
+    # way there. Each drone learns from its own users' streams (the share of the team
+    # reward it controls; their sum is the team reward) and sets only its own users'
+    # power. Double DQN with 3-step returns over a 10 000-transition memory, Adam 3e-4,
+    # the quick schedule stretched to 800 episodes.
+    episodes, length = 800, 200
+    return DQNConfig(
+        env=jaxuav.EnvConfig(
+            episode_length=length,
+            obs_mode="features",
+            reward_mode="per_agent",
+            power_action_scope="own_users",
+        ),
+        num_episodes=episodes,
+        buffer_size=10_000,
+        learning_rate=3e-4,
+        eps_decay=5.0 / (0.5 * episodes * length),
+        target_update_every=5,
+        double_dqn=True,
+        n_step=3,
+        chunk_episodes=100,
+    )
+
+
 PRESETS = {
     "paper": DQNConfig,  # Figure 1: 2 drones, 2 users, 2 pilots, M = 100, n = 3, Table II
     "quick": _quick,
     "tiny": _tiny,
+    "tuned": _tuned,  # beyond the paper: every seed to the optimum (docs/study.md)
 }
 
 

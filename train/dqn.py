@@ -12,8 +12,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jaxuav.config import OBS_MODES, POWER_ACTION_SCOPES, REWARD_MODES
 from train import driver, io, sharding
-from train.config import OPTIMIZERS, PRESETS, preset
+from train.config import LOSSES, OPTIMIZERS, PRESETS, TARGET_UPDATE_UNITS, preset
 from train.errors import fail
 from train.learner import make_env
 from train.references import reference_values
@@ -41,6 +42,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--learning-rate", type=float)
     p.add_argument("--eps-decay", type=float, help="ε decay rate per global step (eq. 2)")
     p.add_argument("--start", choices=["corners", "random"], help="drone start points")
+    p.add_argument("--obs-mode", choices=list(OBS_MODES), help="one-hot index or features")
+    p.add_argument("--reward-mode", choices=list(REWARD_MODES), help="team or own users' streams")
+    p.add_argument(
+        "--power-action-scope", choices=list(POWER_ACTION_SCOPES), help="whose power a drone sets"
+    )
+    learner = p.add_argument_group("learner options beyond the paper (docs/study.md)")
+    learner.add_argument("--hidden-size", type=int, help="hidden ReLU units")
+    learner.add_argument("--buffer-size", type=int, help="replay memory per agent")
+    learner.add_argument("--batch-size", type=int, help="minibatch")
+    learner.add_argument("--target-update-every", type=int, help="target sync period")
+    learner.add_argument("--target-update-unit", choices=list(TARGET_UPDATE_UNITS))
+    learner.add_argument("--target-tau", type=float, help="Polyak factor in (0, 1]; 1: copy")
+    learner.add_argument(
+        "--double-dqn", action="store_true", default=None, help="Double DQN targets"
+    )
+    learner.add_argument("--n-step", type=int, help="n-step returns (1: one-step)")
+    learner.add_argument("--loss", choices=list(LOSSES), help="TD loss")
+    learner.add_argument("--huber-delta", type=float, help="δ of the Huber loss")
+    learner.add_argument(
+        "--exploring-starts",
+        action="store_true",
+        default=None,
+        help="train from random drone start points (evaluation keeps --start)",
+    )
     p.add_argument("--out", type=Path, default=Path("runs"), help="parent of run directories")
     p.add_argument("--name", help="run directory name (default: preset-seeds-time)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
@@ -103,6 +128,9 @@ def config_from_args(args):
         episode_length=args.episode_length,
         mu_mode=args.mu_mode,
         start=args.start,
+        obs_mode=args.obs_mode,
+        reward_mode=args.reward_mode,
+        power_action_scope=args.power_action_scope,
     )
     overrides = _given(
         num_episodes=args.episodes,
@@ -111,6 +139,17 @@ def config_from_args(args):
         optimizer=args.optimizer,
         learning_rate=args.learning_rate,
         eps_decay=args.eps_decay,
+        hidden_size=args.hidden_size,
+        buffer_size=args.buffer_size,
+        batch_size=args.batch_size,
+        target_update_every=args.target_update_every,
+        target_update_unit=args.target_update_unit,
+        target_tau=args.target_tau,
+        double_dqn=args.double_dqn,
+        n_step=args.n_step,
+        loss=args.loss,
+        huber_delta=args.huber_delta,
+        exploring_starts=args.exploring_starts,
     )
     if args.chunk_episodes is None and args.episodes is not None:
         # The preset's chunk may not divide a user-chosen episode count: use the largest

@@ -71,7 +71,7 @@ def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict
         jax.vmap(lambda p, k: rollout(config, env, env_params, p, k, num_episodes, epsilon))
     )
     team, xy, power = play(params, keys)
-    return {
+    out = {
         "run_dir": str(run_dir),
         "episodes": num_episodes,
         "epsilon": epsilon,
@@ -80,6 +80,18 @@ def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict
         "final_uav_xy_m": np.asarray(xy).tolist(),
         "final_power_w": np.asarray(power).tolist(),
     }
+    if epsilon == 0.0:
+        # The state a greedy policy settles in, against benchmarks.json's values.
+        out["greedy_final_reward_per_step_per_seed"] = out["final_reward_per_step_per_seed"]
+        bench_path = run_dir / "benchmarks.json"
+        if bench_path.exists():
+            bench = io.load_json(bench_path)
+            for name in ("exact_lattice_per_step", "best_known_feasible_per_step"):
+                if bench.get(name):
+                    out[f"greedy_final_fraction_of_{name.removesuffix('_per_step')}"] = (
+                        np.asarray(team[:, -1]) / bench[name]
+                    ).tolist()
+    return out
 
 
 def main(argv=None) -> dict:

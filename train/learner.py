@@ -26,6 +26,7 @@ exactly (:mod:`train.lazy_adam`), and every place that hands the parameters out
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from typing import Any
@@ -61,9 +62,16 @@ class Carry:
     episode: jax.Array  # [] int32 episodes so far
 
 
-def make_env(config: DQNConfig):
-    """The jaxuav environment and params a config describes (users from ``users_seed``)."""
-    env = jaxuav.UAVEnv(config.env)
+def make_env(config: DQNConfig, training: bool = False):
+    """The jaxuav environment and params a config describes (users from ``users_seed``).
+
+    ``training=True`` gives the environment the learner plays, which starts the drones
+    at random points when ``config.exploring_starts``; evaluation uses the default.
+    """
+    env_config = config.env
+    if training and config.exploring_starts:
+        env_config = dataclasses.replace(env_config, start="random")
+    env = jaxuav.UAVEnv(env_config)
     params = env.default_params(jax.random.key(config.users_seed), num_antennas=config.num_antennas)
     return env, params
 
@@ -119,20 +127,58 @@ def learn_count(step_number, batch_size: int):
     return jnp.maximum(jnp.asarray(step_number, jnp.int32) - (batch_size - 1), 0)
 
 
-def td_loss_of_q(q, q_next_target, batch: replay.Transition, discount: float) -> jax.Array:
-    """Mean squared TD error of ``q [B, actions]`` against ``r + γ (1 - done) max q_next``."""
+def td_target(batch: replay.Transition, q_next_target, discount, q_next_online=None):
+    """``r + γ (1 - terminated) V(s')`` per sample ``[B]``.
+
+    ``V(s') = max_a' Q_target(s', a')``, or with ``q_next_online`` (Double DQN)
+    ``Q_target(s', argmax_a' Q_online(s', a'))``. ``discount`` is γ, or ``[B]`` of
+    ``γ^m`` for n-step returns (:func:`train.replay.sample_n_step`).
+    """
+    if q_next_online is None:
+        next_value = jnp.max(q_next_target, axis=1)
+    else:
+        best = jnp.argmax(q_next_online, axis=1)
+        next_value = jnp.take_along_axis(q_next_target, best[:, None], axis=1)[:, 0]
+    not_terminal = 1.0 - batch.terminated.astype(q_next_target.dtype)
+    return batch.reward + discount * not_terminal * next_value
+
+
+def td_loss_of_q(
+    q,
+    q_next_target,
+    batch: replay.Transition,
+    discount,
+    q_next_online=None,
+    loss: str = "squared",
+    huber_delta: float = 1.0,
+) -> jax.Array:
+    """Mean TD loss of ``q [B, actions]`` against :func:`td_target`.
+
+    ``loss="squared"``: ``mean (Q(s, a) - y)^2`` (the paper's); ``"huber"``:
+    ``mean optax.huber_loss(Q(s, a), y, huber_delta)``.
+    """
     q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=1)[:, 0]
-    not_terminal = 1.0 - batch.terminated.astype(q.dtype)
-    target = batch.reward + discount * not_terminal * jnp.max(q_next_target, axis=1)
-    return jnp.mean((q_taken - jax.lax.stop_gradient(target)) ** 2)
+    target = jax.lax.stop_gradient(td_target(batch, q_next_target, discount, q_next_online))
+    if loss == "huber":
+        return jnp.mean(optax.losses.huber_loss(q_taken, target, delta=huber_delta))
+    return jnp.mean((q_taken - target) ** 2)
 
 
-def td_loss(network: QNetwork, discount: float):
-    """``loss(params, target_params, batch)``: mean squared TD error over a minibatch."""
+def td_loss(network: QNetwork, config: DQNConfig):
+    """``loss(params, target_params, batch, discount)``: the config's TD loss over a minibatch."""
 
-    def loss(params, target_params, batch: replay.Transition) -> jax.Array:
+    def loss(params, target_params, batch: replay.Transition, discount) -> jax.Array:
         q_next = network.apply(target_params, batch.next_obs)
-        return td_loss_of_q(network.apply(params, batch.obs), q_next, batch, discount)
+        q_next_online = network.apply(params, batch.next_obs) if config.double_dqn else None
+        return td_loss_of_q(
+            network.apply(params, batch.obs),
+            q_next,
+            batch,
+            discount,
+            q_next_online,
+            config.loss,
+            config.huber_delta,
+        )
 
     return loss
 
@@ -151,11 +197,12 @@ def make_chunk(
     ``[num_actions]``; the benchmark passes a dense one-hot reference).
     """
     if env is None:
-        env, env_params = make_env(config)
+        env, env_params = make_env(config, training=True)
     network = network or make_network(config, env)
     optimizer = make_optimizer(config, env)
     lazy = isinstance(optimizer, LazyAdam)
-    loss_fn = td_loss(network, config.discount)
+    loss_fn = td_loss(network, config)
+    n_step = config.n_step
     num_agents = env.num_agents
     batch_size = config.batch_size
 
@@ -171,6 +218,7 @@ def make_chunk(
             reward=jnp.zeros((num_agents,), jnp.float32),
             next_obs=obs,
             terminated=jnp.zeros((num_agents,), bool),
+            episode_end=jnp.zeros((num_agents,), bool) if n_step > 1 else None,
         )
         return Carry(
             params=params,
@@ -186,14 +234,20 @@ def make_chunk(
 
     def learn(carry: Carry, key: jax.Array, enabled: jax.Array, count: jax.Array, phase):
         """One Adam step per agent on a fresh minibatch; a no-op where ``enabled`` is False."""
-        batch = replay.sample(carry.memory, key, batch_size)
+        if n_step == 1:
+            batch = replay.sample(carry.memory, key, batch_size)
+            discount = jnp.full((num_agents,), config.discount, jnp.float32)
+        else:
+            batch, discount = replay.sample_n_step(
+                carry.memory, key, batch_size, n_step, config.discount
+            )
         if config.optimizer == "sparse_adam" or lazy:
             step = functools.partial(row_step, phase=phase)
-            return jax.vmap(step, in_axes=(0, 0, 0, 0, None, None))(
-                carry.params, carry.target_params, carry.opt_state, batch, enabled, count
+            return jax.vmap(step, in_axes=(0, 0, 0, 0, 0, None, None))(
+                carry.params, carry.target_params, carry.opt_state, batch, discount, enabled, count
             )
         loss, grads = jax.vmap(jax.value_and_grad(loss_fn))(
-            carry.params, carry.target_params, batch
+            carry.params, carry.target_params, batch, discount
         )
         updates, opt_state = jax.vmap(optimizer.update)(grads, carry.opt_state, carry.params)
         # Before the memory holds a batch the step is computed and discarded: under vmap
@@ -206,10 +260,10 @@ def make_chunk(
         opt_state = jax.tree.map(lambda n, o: jnp.where(enabled, n, o), opt_state, carry.opt_state)
         return params, opt_state, loss
 
-    def row_step(params, target_params, opt_state, batch, enabled, count, phase):
+    def row_step(params, target_params, opt_state, batch, discount, enabled, count, phase):
         if lazy and phase == "dense":
             # The dense phase is optax's Adam on the dense gradient, as adam_dense.
-            loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch)
+            loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch, discount)
             kernel_grad = grads["params"]["input"]["kernel"]
             params, opt_state = optimizer.apply(
                 params, opt_state, batch.obs, None, None, grads, enabled, count, phase, kernel_grad
@@ -222,10 +276,19 @@ def make_chunk(
         else:
             rows = params["params"]["input"]["kernel"][batch.obs]
         q_next = network.apply(target_params, batch.next_obs)
+        q_next_online = None
+        if config.double_dqn:
+            if lazy:
+                next_rows = optimizer.read(params, opt_state, batch.next_obs, count, phase).kernel
+            else:
+                next_rows = params["params"]["input"]["kernel"][batch.next_obs]
+            q_next_online = q_from_input_rows(params, next_rows)
 
         def loss_of_rows(rows, params):
             q = q_from_input_rows(params, rows)
-            return td_loss_of_q(q, q_next, batch, config.discount)
+            return td_loss_of_q(
+                q, q_next, batch, discount, q_next_online, config.loss, config.huber_delta
+            )
 
         # loss_of_rows never reads the dense kernel, so its (zero) gradient is dead code.
         loss, (row_grads, head_grads) = jax.value_and_grad(loss_of_rows, argnums=(0, 1))(
@@ -274,7 +337,15 @@ def make_chunk(
 
         def synced():
             current = up_to_date(carry, count, phase)
-            return current.params, current.opt_state, current.params
+            if config.target_tau == 1.0:
+                return current.params, current.opt_state, current.params
+            tau = config.target_tau
+            target = jax.tree.map(
+                lambda online, old: tau * online + (1.0 - tau) * old,
+                current.params,
+                carry.target_params,
+            )
+            return current.params, current.opt_state, target
 
         params, opt_state, target = jax.lax.cond(
             sync, synced, lambda: (carry.params, carry.opt_state, carry.target_params)
@@ -288,7 +359,7 @@ def make_chunk(
         count = learn_count(step_number, batch_size)
         q = q_values(carry.params, carry.opt_state, carry.obs, count, phase)
         action = epsilon_greedy(key_explore, key_random, q, epsilon(config, carry.global_step))
-        obs, env_state, reward, terminated, _, info = env.step(
+        obs, env_state, reward, terminated, truncated, info = env.step(
             key_env, carry.env_state, action, env_params
         )
         transition = replay.Transition(
@@ -297,6 +368,9 @@ def make_chunk(
             reward=reward.astype(jnp.float32),
             next_obs=info["final_observation"],
             terminated=jnp.broadcast_to(terminated, (num_agents,)),
+            episode_end=(
+                jnp.broadcast_to(terminated | truncated, (num_agents,)) if n_step > 1 else None
+            ),
         )
         carry = carry.replace(memory=replay.add(carry.memory, transition))
         # Once the memory holds a batch every step learns (learn gates the first steps).

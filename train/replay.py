@@ -6,6 +6,10 @@ truncation keeps its real successor state (a (t, t+1) pairing would mix two
 episodes there). Every agent adds one transition per environment step, so one
 write position and one fill count serve all agents.
 
+For n-step returns (:func:`sample_n_step`) the memory also stores
+``episode_end`` (terminated or truncated): consecutive slots are consecutive
+steps, and a return must stop at the end of its episode.
+
 Memory: ``agents x capacity x (2 obs + action + reward + flag)``; the paper's
 1000 transitions of int32 indices are 20 kB per agent.
 """
@@ -27,6 +31,9 @@ class Transition:
     reward: jax.Array
     next_obs: jax.Array
     terminated: jax.Array
+    # Only stored for n-step returns (None keeps the one-step memory, and its
+    # checkpoints, as they were).
+    episode_end: jax.Array | None = None
 
 
 @struct.dataclass
@@ -71,3 +78,39 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
     num_agents = state.data.reward.shape[0]
     idx = jax.random.randint(key, (num_agents, batch_size), 0, jnp.maximum(state.size, 1))
     return jax.tree.map(lambda buf: jax.vmap(lambda b, i: b[i])(buf, idx), state.data)
+
+
+def sample_n_step(
+    state: ReplayState, key: jax.Array, batch_size: int, n_step: int, discount: float
+) -> tuple[Transition, jax.Array]:
+    """Minibatch of n-step transitions and their bootstrap discounts ``[num_agents, B]``.
+
+    The start slots are :func:`sample`'s (same key, same indices). From a start
+    slot ``i`` the return sums ``m`` rewards, ``R = sum_{k<m} γ^k r_{i+k}``, with
+    ``m <= n_step`` as large as possible such that the slots exist (none is newer
+    than the last written one) and no reward after an ``episode_end`` is added.
+    The returned ``reward`` is ``R``, ``next_obs`` and ``terminated`` are those of
+    slot ``i + m - 1`` (an episode's final observation at a truncation), and the
+    bootstrap discount is ``γ^m``: the target is ``R + γ^m (1 - terminated) V(next_obs)``.
+    """
+    if state.data.episode_end is None:
+        raise ValueError("sample_n_step needs a memory that stores episode_end")
+    num_agents, capacity = state.data.reward.shape[:2]
+    idx = jax.random.randint(key, (num_agents, batch_size), 0, jnp.maximum(state.size, 1))
+    offsets = jnp.arange(n_step, dtype=jnp.int32)
+    slots = (idx[..., None] + offsets) % capacity  # [A, B, n]
+    # Slots from i up to the newest one, position - 1, in ring order.
+    available = (state.position - 1 - idx) % capacity + 1
+    take = jax.vmap(lambda buf, i: buf[i])
+    reward = take(state.data.reward, slots)
+    ended = take(state.data.episode_end, slots).astype(jnp.int32)
+    ends_before = jnp.cumsum(ended, axis=-1) - ended
+    included = (offsets < available[..., None]) & (ends_before == 0)
+    powers = discount ** offsets.astype(reward.dtype)
+    n_step_reward = jnp.sum(jnp.where(included, powers * reward, 0.0), axis=-1)
+    summed = jnp.sum(included, axis=-1)  # m >= 1: slot i itself is always included
+    last = (idx + summed - 1) % capacity
+    batch = jax.tree.map(lambda buf: take(buf, last), state.data)
+    batch = batch.replace(obs=take(state.data.obs, idx), action=take(state.data.action, idx))
+    batch = batch.replace(reward=n_step_reward)
+    return batch, discount ** summed.astype(reward.dtype)

@@ -1,0 +1,235 @@
+"""The learner options beyond the paper, each against a case computed by hand."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from train import replay
+from train.config import DQNConfig, preset
+from train.learner import make_chunk, make_env, td_loss_of_q, td_target
+
+
+def memory_of(rewards, episode_end, capacity, terminated=None):
+    """One agent's memory after adding ``rewards`` in order; obs = step, next_obs = 100 + step."""
+    n = len(rewards)
+    terminated = terminated or [False] * n
+    example = replay.Transition(
+        obs=jnp.zeros((1,), jnp.int32),
+        action=jnp.zeros((1,), jnp.int32),
+        reward=jnp.zeros((1,), jnp.float32),
+        next_obs=jnp.zeros((1,), jnp.int32),
+        terminated=jnp.zeros((1,), bool),
+        episode_end=jnp.zeros((1,), bool),
+    )
+    memory = replay.init(example, capacity)
+    for step in range(n):
+        memory = replay.add(
+            memory,
+            replay.Transition(
+                obs=jnp.array([step], jnp.int32),
+                action=jnp.array([step % 3], jnp.int32),
+                reward=jnp.array([rewards[step]], jnp.float32),
+                next_obs=jnp.array([100 + step], jnp.int32),
+                terminated=jnp.array([terminated[step]]),
+                episode_end=jnp.array([episode_end[step]]),
+            ),
+        )
+    return memory
+
+
+def n_step_rows(memory, n_step, discount):
+    """``{start step: (return, next_obs, terminated, bootstrap discount)}`` over many draws."""
+    batch, boot = replay.sample_n_step(memory, jax.random.key(0), 256, n_step, discount)
+    rows = {}
+    for j in range(256):
+        start = int(batch.obs[0, j])
+        row = (
+            float(batch.reward[0, j]),
+            int(batch.next_obs[0, j]),
+            bool(batch.terminated[0, j]),
+            float(boot[0, j]),
+        )
+        assert rows.setdefault(start, row) == row
+        assert int(batch.action[0, j]) == start % 3  # the action taken at the start
+    return rows
+
+
+def test_n_step_return_stops_at_truncation_and_at_the_newest_slot():
+    # Steps 0..5, rewards 1..6; episode 0 is steps 0-2 (truncated after step 2).
+    memory = memory_of([1, 2, 3, 4, 5, 6], [False, False, True, False, False, False], 8)
+    rows = n_step_rows(memory, 3, 0.5)
+    assert rows == {
+        0: (1 + 0.5 * 2 + 0.25 * 3, 102, False, 0.125),
+        1: (2 + 0.5 * 3, 102, False, 0.25),  # the truncation ends the sum
+        2: (3.0, 102, False, 0.5),  # bootstraps from the final observation
+        3: (4 + 0.5 * 5 + 0.25 * 6, 105, False, 0.125),
+        4: (5 + 0.5 * 6, 105, False, 0.25),  # step 5 is the newest transition
+        5: (6.0, 105, False, 0.5),
+    }
+
+
+def test_n_step_return_across_the_ring_wrap_and_a_termination():
+    # Capacity 4 after 6 steps holds steps 2, 3, 4, 5 (slots 2, 3, 0, 1).
+    memory = memory_of(
+        [1, 2, 3, 4, 5, 6],
+        [False] * 3 + [True, False, False],
+        4,
+        [False] * 3 + [True, False, False],
+    )
+    rows = n_step_rows(memory, 3, 0.5)
+    assert rows == {
+        2: (3 + 0.5 * 4, 103, True, 0.25),
+        3: (4.0, 103, True, 0.5),
+        4: (5 + 0.5 * 6, 105, False, 0.25),
+        5: (6.0, 105, False, 0.5),
+    }
+    batch, boot = replay.sample_n_step(memory, jax.random.key(0), 8, 3, 0.5)
+    target = td_target(jax.tree.map(lambda x: x[0], batch), jnp.full((8, 2), 10.0), boot[0], None)
+    expected = np.where(batch.terminated[0], batch.reward[0], batch.reward[0] + boot[0] * 10.0)
+    np.testing.assert_allclose(target, expected)
+
+
+def test_n_step_one_is_the_one_step_sample():
+    memory = memory_of([1, 2, 3], [False, False, True], 4)
+    one, boot = replay.sample_n_step(memory, jax.random.key(7), 16, 1, 0.9)
+    plain = replay.sample(memory, jax.random.key(7), 16)
+    for name in ("obs", "action", "reward", "next_obs", "terminated"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(plain, name))
+    np.testing.assert_allclose(boot, 0.9)
+
+
+def test_double_dqn_target_evaluates_the_online_argmax_with_the_target_network():
+    batch = replay.Transition(
+        obs=jnp.zeros(2, jnp.int32),
+        action=jnp.array([0, 1], jnp.int32),
+        reward=jnp.array([1.0, 1.0]),
+        next_obs=jnp.zeros(2, jnp.int32),
+        terminated=jnp.array([False, True]),
+    )
+    q_next_target = jnp.array([[1.0, 5.0, 3.0], [1.0, 5.0, 3.0]])
+    q_next_online = jnp.array([[0.0, 1.0, 9.0], [0.0, 1.0, 9.0]])
+    np.testing.assert_allclose(td_target(batch, q_next_target, 0.5), [1 + 0.5 * 5, 1])
+    np.testing.assert_allclose(td_target(batch, q_next_target, 0.5, q_next_online), [2.5, 1])
+
+
+def test_huber_loss_is_quadratic_inside_delta_and_linear_outside():
+    batch = replay.Transition(
+        obs=jnp.zeros(2, jnp.int32),
+        action=jnp.array([0, 0], jnp.int32),
+        reward=jnp.array([3.0, 0.5]),
+        next_obs=jnp.zeros(2, jnp.int32),
+        terminated=jnp.array([True, True]),
+    )
+    q = jnp.zeros((2, 2))
+    huber = td_loss_of_q(q, q, batch, 0.9, loss="huber", huber_delta=1.0)
+    np.testing.assert_allclose(huber, ((3.0 - 0.5) + 0.5 * 0.5**2) / 2, rtol=1e-6)
+    squared = td_loss_of_q(q, q, batch, 0.9)
+    np.testing.assert_allclose(squared, (9.0 + 0.25) / 2, rtol=1e-6)
+    wide = td_loss_of_q(q, q, batch, 0.9, loss="huber", huber_delta=10.0)
+    np.testing.assert_allclose(wide, squared / 2, rtol=1e-6)
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "adam_dense"])
+def test_polyak_target_is_the_weighted_mean_of_online_and_old_target(optimizer):
+    cfg = preset(
+        "tiny", num_episodes=1, target_update_every=1, target_tau=0.25, optimizer=optimizer
+    )
+    init, run = make_chunk(cfg)
+    carry = init(jax.random.key(0))
+    after, _ = jax.jit(lambda c: run(c, 1))(carry)
+    expected = jax.tree.map(
+        lambda online, old: 0.25 * online + 0.75 * old, after.params, carry.target_params
+    )
+    for got, want in zip(
+        jax.tree.leaves(after.target_params), jax.tree.leaves(expected), strict=True
+    ):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    moved = jax.tree.leaves(
+        jax.tree.map(lambda a, b: jnp.abs(a - b).max(), after.params, carry.params)
+    )
+    assert max(float(x) for x in moved) > 0  # the online network did learn
+
+
+def test_exploring_starts_randomise_training_starts_only():
+    cfg = preset("quick", exploring_starts=True)
+    train_env, params = make_env(cfg, training=True)
+    eval_env, _ = make_env(cfg)
+    assert train_env.cfg.start == "random" and eval_env.cfg.start == "corners"
+    starts = {
+        tuple(np.asarray(train_env.reset(jax.random.key(k), params)[1].uav_cell).ravel())
+        for k in range(8)
+    }
+    assert len(starts) > 1
+    corner = {
+        tuple(np.asarray(eval_env.reset(jax.random.key(k), params)[1].uav_cell).ravel())
+        for k in range(8)
+    }
+    assert len(corner) == 1
+
+
+def test_options_in_the_lazy_row_path_match_dense_adam():
+    """Double DQN, 3-step returns and Huber through the lazy optimiser's row gradient."""
+    losses = {}
+    for optimizer in ("adam", "adam_dense"):
+        cfg = preset(
+            "quick",
+            num_episodes=1,
+            chunk_episodes=1,
+            optimizer=optimizer,
+            double_dqn=True,
+            n_step=3,
+            loss="huber",
+            env_overrides=dict(episode_length=60),
+        )
+        init, run = make_chunk(cfg)
+        _, metrics = jax.jit(lambda k, init=init, run=run: run(init(k), 1))(jax.random.key(1))
+        losses[optimizer] = np.asarray(metrics["loss"])
+    assert np.all(losses["adam"] > 0)
+    np.testing.assert_allclose(losses["adam"], losses["adam_dense"], rtol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "allowed"),
+    [
+        ("n_step", 0, "[1, buffer_size=1000]"),
+        ("n_step", 1001, "[1, buffer_size=1000]"),
+        ("target_tau", 0.0, "(0, 1]"),
+        ("target_tau", 1.5, "(0, 1]"),
+        ("loss", "l1", "'squared', 'huber'"),
+        ("huber_delta", 0.0, "a float > 0"),
+        ("double_dqn", 1, "True or False"),
+        ("exploring_starts", "yes", "True or False"),
+    ],
+)
+def test_bad_option_names_the_field_and_range(field, value, allowed):
+    with pytest.raises(ValueError, match=rf"{field}=.* out of range: allowed .*{_esc(allowed)}"):
+        DQNConfig(**{field: value})
+
+
+def _esc(text: str) -> str:
+    import re
+
+    return re.escape(text)
+
+
+def test_every_option_has_a_flag():
+    from train.dqn import build_parser, config_from_args
+
+    argv = ["--preset", "quick", "--double-dqn", "--n-step", "4", "--loss", "huber"]
+    argv += ["--huber-delta", "2.5", "--target-tau", "0.3", "--exploring-starts"]
+    argv += ["--buffer-size", "5000", "--hidden-size", "64", "--batch-size", "32"]
+    argv += ["--target-update-every", "7", "--target-update-unit", "steps"]
+    argv += ["--obs-mode", "features", "--reward-mode", "per_agent"]
+    argv += ["--power-action-scope", "own_users"]
+    cfg = config_from_args(build_parser().parse_args(argv))
+    assert (cfg.double_dqn, cfg.n_step, cfg.loss, cfg.huber_delta) == (True, 4, "huber", 2.5)
+    assert (cfg.target_tau, cfg.exploring_starts, cfg.buffer_size) == (0.3, True, 5000)
+    assert (cfg.hidden_size, cfg.batch_size) == (64, 32)
+    assert (cfg.target_update_every, cfg.target_update_unit) == (7, "steps")
+    assert (cfg.env.obs_mode, cfg.env.reward_mode) == ("features", "per_agent")
+    assert cfg.env.power_action_scope == "own_users"
+    plain = config_from_args(build_parser().parse_args(["--preset", "quick"]))
+    assert plain == preset("quick")  # no flag, no change
