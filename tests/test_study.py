@@ -1,0 +1,79 @@
+"""``python -m train.study``: its plan, and a small end-to-end run with its files."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from train import study
+from train.learner import epsilon
+
+
+def _args(*extra):
+    return study.build_parser().parse_args(list(extra))
+
+
+def test_plan_covers_every_variant_configuration_and_memory():
+    runs = study.plan(_args())
+    parts = [r.part for r in runs]
+    assert parts.count("variants") == len(study.VARIANTS)
+    assert parts.count("harder") == len(study.HARDER) * len(study.HARDER_VARIANTS)
+    assert parts.count("collapse") == len(study.COLLAPSE_BUFFERS)
+    by_name = {(r.part, r.configuration, r.variant): r.config for r in runs}
+    paper = by_name[("variants", "paper_2x2x2", "paper_learner")]
+    assert not paper.double_dqn and paper.n_step == 1 and paper.target_tau == 1.0
+    assert by_name[("variants", "paper_2x2x2", "n_step_3")].n_step == 3
+    assert by_name[("harder", "users_2_uav_1", "tuned")].env.num_uavs == 1
+    assert by_name[("harder", "antennas_50", "paper_learner")].num_antennas == 50.0
+    for buffer_size in study.COLLAPSE_BUFFERS:
+        cfg = by_name[("collapse", "paper_schedule_compressed", f"buffer_{buffer_size}")]
+        assert cfg.buffer_size == buffer_size
+        # ε at the last step is the paper's at its episode 50 000.
+        final = float(epsilon(cfg, np.float32(cfg.total_steps)))
+        assert math.isclose(final, study.PAPER_FINAL_EPSILON, rel_tol=1e-3)
+    assert math.isclose(study.PAPER_FINAL_EPSILON, 0.0175, rel_tol=1e-2)
+
+
+def test_small_study_writes_csv_json_and_figure(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = study.main(
+        ["--seeds", "2", "--episodes", "2", "--episode-length", "20", "--out", str(tmp_path)]
+        + ["--parts", "variants", "harder", "--variants", "features"]
+        + ["--configurations", "users_2_uav_1", "--harder-variants", "tuned", "--name", "s"]
+        + ["--workers", "2"]  # one run per worker process, merged back in plan order
+    )
+    directory = tmp_path / "s"
+    assert (directory / "study.png").stat().st_size > 0
+    assert sorted(p.name for p in directory.iterdir()) == ["study.csv", "study.json", "study.png"]
+    with open(directory / "study.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["part"], r["variant"]) for r in rows] == [
+        ("variants", "features"),
+        ("variants", "features"),
+        ("harder", "tuned"),
+        ("harder", "tuned"),
+    ]
+    for row in rows:
+        value = float(row["greedy_final_per_step"])
+        reference = float(row["reference_per_step"])
+        assert row["reference"] == "exact_lattice"  # these sizes enumerate
+        assert 0 <= value <= reference * (1 + 1e-5)  # nothing beats the exact optimum
+        assert math.isclose(float(row["greedy_final_fraction"]), value / reference, rel_tol=1e-5)
+    from figures.study import markdown_tables
+
+    table = markdown_tables(directory / "study.json")
+    assert "| paper_2x2x2 | features | 2 |" in table and "| users_2_uav_1 | tuned |" in table
+    run = out["runs"][0]
+    assert len(run["curve_fraction_mean"]) == 2
+    assert np.all(np.asarray(run["curve_fraction_min"]) <= np.asarray(run["curve_fraction_max"]))
+    with pytest.raises(SystemExit) as exit_info:  # never overwrites a finished study
+        study.main(["--seeds", "1", "--episodes", "1", "--out", str(tmp_path), "--name", "s"])
+    assert exit_info.value.code == 2
+
+
+def test_bad_study_arguments_fail_before_any_work(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        study.main(["--seeds", "0", "--out", str(tmp_path)])
+    assert exit_info.value.code == 2 and "seeds=0 is out of range" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())

@@ -1,0 +1,376 @@
+"""``python -m train.study``: which DQN improvements get the learner to the optimum, measured.
+
+Three parts, each trained with ``--seeds`` seeds (one compiled program per
+variant: the seeds are its vmap axis, and every variant gets its own wall time):
+
+* ``variants``: the paper's physics (2 drones × 2 users × 2 pilots, M = 100,
+  n = 3) with the paper's learner on the ``quick`` schedule, then with one
+  option at a time (:data:`VARIANTS`), then the ``tuned`` preset.
+* ``harder``: the sweep configurations in which single seeds failed
+  (:data:`HARDER`), for the paper's learner and ``tuned``.
+* ``collapse``: the paper's ε schedule compressed so that ε reaches, at the last
+  episode, the value the paper reaches at episode 50 000; replay memories of
+  1000 (the paper's), 10 000 and 100 000 transitions.
+
+Every run is measured against the best known value of its configuration: the
+exact lattice optimum where it can be enumerated, else best response
+(:mod:`train.references`). Per seed: the learning curve (team reward per step
+of each episode, as a fraction), the 50-episode mean at the end, and the greedy
+policy's settled value: ``train.evaluate``'s per-step reward at the last step of a
+greedy episode from the configuration's own start points. Outputs: ``study.csv``
+(one row per run and seed), ``study.json`` (the same plus curves) and
+``study.png`` (:mod:`figures.study`).
+
+    python -m train.study --seeds 8 --workers 2 --out results --name study
+
+``--workers 2`` deals the runs to two processes with one XLA thread each, one per
+core of a 2-core CPU; each run's wall time is then that of one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io as stdio
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from train import io
+from train.config import DQNConfig, preset
+from train.errors import fail
+from train.evaluate import EVALUATION_SEED, rollout
+from train.learner import make_env, make_train, seed_keys
+from train.references import reference_values
+
+#: One option at a time on top of the paper's learner (``quick`` schedule); ``tuned``
+#: is the preset of that name.
+VARIANTS: dict[str, dict | None] = {
+    "paper_learner": {},
+    "double_dqn": {"double_dqn": True},
+    "n_step_3": {"n_step": 3},
+    "huber": {"loss": "huber"},
+    "polyak_0.5": {"target_tau": 0.5, "target_update_every": 1},
+    "buffer_10k": {"buffer_size": 10_000},
+    "exploring_starts": {"exploring_starts": True},
+    "features": {"env": {"obs_mode": "features"}},
+    "own_users_reward": {"env": {"reward_mode": "per_agent"}},
+    "features_own_users_reward": {"env": {"obs_mode": "features", "reward_mode": "per_agent"}},
+    "tuned": None,
+}
+
+#: Harder configurations (overrides of the 2 × 2 × 2 paper physics).
+HARDER: dict[str, dict] = {
+    "antennas_50": {"num_antennas": 50.0},
+    "pilots_3": {"env": {"num_pilots": 3}},
+    "users_2_uav_1": {"env": {"num_uavs": 1}},
+    "users_3_pilots_2": {"env": {"num_users": 3}},
+    "users_4_pilots_2": {"env": {"num_users": 4}},
+}
+HARDER_VARIANTS = ("paper_learner", "tuned")
+
+#: Replay memories of the collapse part.
+COLLAPSE_BUFFERS = (1000, 10_000, 100_000)
+COLLAPSE_EPISODES = 300
+#: ε the paper's schedule reaches at its last episode (50 000 × 2000 steps, eq. (2)).
+PAPER_FINAL_EPSILON = 0.001 + 0.899 * math.exp(-4e-8 * 50_000 * 2000)
+
+PARTS = ("variants", "harder", "collapse")
+
+COLUMNS = (
+    "part",
+    "configuration",
+    "variant",
+    "seed",
+    "episodes",
+    "reference",
+    "reference_per_step",
+    "greedy_final_per_step",
+    "greedy_final_fraction",
+    "final_50_mean_fraction",
+    "wall_s",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One trained variant on one configuration (all seeds)."""
+
+    part: str
+    configuration: str
+    variant: str
+    config: DQNConfig
+
+
+def variant_config(variant: str, overrides: dict | None = None, **schedule) -> DQNConfig:
+    """``variant``'s config (:data:`VARIANTS`) with a configuration's ``overrides``."""
+    options = _merge(VARIANTS[variant] or {}, overrides or {})
+    env_overrides = options.pop("env")
+    base = "tuned" if VARIANTS[variant] is None else "quick"
+    return preset(base, env_overrides=env_overrides, **options, **schedule)
+
+
+def collapse_config(buffer_size: int, **schedule) -> DQNConfig:
+    """The paper learner on a schedule whose ε ends where the paper's ends (0.0175)."""
+    episodes = schedule.get("num_episodes", COLLAPSE_EPISODES)
+    cfg = preset("quick", num_episodes=episodes, chunk_episodes=episodes)
+    steps = cfg.total_steps
+    decay = math.log((cfg.eps_start - cfg.eps_end) / (PAPER_FINAL_EPSILON - cfg.eps_end)) / steps
+    return dataclasses.replace(cfg, buffer_size=buffer_size, eps_decay=decay)
+
+
+def plan(args) -> list[Run]:
+    """Every run of the study, built (and so validated) before anything trains."""
+    schedule = {}
+    if args.episodes is not None:
+        schedule = {"num_episodes": args.episodes, "chunk_episodes": args.episodes}
+    length = {"env": {"episode_length": args.episode_length}} if args.episode_length else {}
+    runs = []
+    if "variants" in args.parts:
+        for variant in args.variants:
+            config = variant_config(variant, length, **schedule)
+            runs.append(Run("variants", "paper_2x2x2", variant, config))
+    if "harder" in args.parts:
+        for name in args.configurations:
+            for variant in args.harder_variants:
+                config = variant_config(variant, _merge(length, HARDER[name]), **schedule)
+                runs.append(Run("harder", name, variant, config))
+    if "collapse" in args.parts:
+        for buffer_size in COLLAPSE_BUFFERS:
+            cfg = collapse_config(buffer_size, **schedule)
+            if args.episode_length:
+                cfg = dataclasses.replace(
+                    cfg, env=dataclasses.replace(cfg.env, episode_length=args.episode_length)
+                )
+            runs.append(Run("collapse", "paper_schedule_compressed", f"buffer_{buffer_size}", cfg))
+    return runs
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = {**a, **b}
+    out["env"] = {**a.get("env", {}), **b.get("env", {})}
+    return out
+
+
+def reference_of(config: DQNConfig, cache: dict) -> tuple[str, float]:
+    """``(name, per-step value)`` of the best known value: exact, else best response."""
+    key = (config.env, config.num_antennas, config.users_seed)
+    if key not in cache:
+        _, env_params = make_env(config)
+        ref = reference_values(env_params, config.env, jax.random.key(0), ("best_response",))
+        if ref["exact_lattice_per_step"] is not None:
+            cache[key] = ("exact_lattice", ref["exact_lattice_per_step"])
+        else:
+            cache[key] = ("best_response", ref["best_response_per_step"])
+    return cache[key]
+
+
+def train_run(run: Run, num_seeds: int, base_seed: int) -> dict:
+    """Train ``run`` for every seed in one program; its curves and greedy values."""
+    config = run.config
+    start = time.perf_counter()
+    carry, metrics = jax.jit(jax.vmap(make_train(config)))(seed_keys(base_seed, num_seeds))
+    jax.block_until_ready(carry)
+    wall_s = time.perf_counter() - start
+    env, env_params = make_env(config)  # the configuration's own start points
+    play_keys = jax.random.split(jax.random.key(EVALUATION_SEED), num_seeds)
+    play = jax.vmap(lambda p, k: rollout(config, env, env_params, p, k)[0])
+    team = np.asarray(jax.jit(play)(carry.params, play_keys))
+    return {
+        "curve_per_step": np.asarray(metrics["team_reward"]) / config.steps_per_episode,
+        "greedy_final_per_step": team[:, -1],
+        "wall_s": wall_s,
+    }
+
+
+def measure(run: Run, args, cache: dict) -> tuple[list[dict], dict]:
+    """Train and evaluate one run: its CSV rows (one per seed) and its JSON record."""
+    reference, value = reference_of(run.config, cache)
+    result = train_run(run, args.seeds, args.seed)
+    curve = result["curve_per_step"] / value
+    window = min(50, curve.shape[1])
+    greedy = result["greedy_final_per_step"] / value
+    rows = [
+        {
+            "part": run.part,
+            "configuration": run.configuration,
+            "variant": run.variant,
+            "seed": seed,
+            "episodes": run.config.num_episodes,
+            "reference": reference,
+            "reference_per_step": value,
+            "greedy_final_per_step": float(result["greedy_final_per_step"][seed]),
+            "greedy_final_fraction": float(greedy[seed]),
+            "final_50_mean_fraction": float(curve[seed, -window:].mean()),
+            "wall_s": result["wall_s"],
+        }
+        for seed in range(args.seeds)
+    ]
+    record = {
+        "part": run.part,
+        "configuration": run.configuration,
+        "variant": run.variant,
+        "config": run.config.to_dict(),
+        "reference": reference,
+        "reference_per_step": value,
+        "wall_s": result["wall_s"],
+        "greedy_final_fraction_per_seed": greedy.tolist(),
+        "curve_fraction_mean": curve.mean(axis=0).tolist(),
+        "curve_fraction_min": curve.min(axis=0).tolist(),
+        "curve_fraction_max": curve.max(axis=0).tolist(),
+    }
+    print(
+        f"{run.part} {run.configuration} {run.variant}: greedy "
+        f"mean {100 * greedy.mean():.1f} %, worst {100 * greedy.min():.1f} % of {reference} "
+        f"{value:.3f}/step, {result['wall_s']:.0f} s",
+        file=sys.stderr,
+        flush=True,
+    )
+    return rows, record
+
+
+def _worker_command(args, index: int, partial: Path) -> list[str]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "train.study",
+        "--seeds",
+        str(args.seeds),
+        "--seed",
+        str(args.seed),
+    ]
+    cmd += ["--parts", *args.parts, "--variants", *args.variants]
+    cmd += ["--configurations", *args.configurations, "--harder-variants", *args.harder_variants]
+    for flag, value in (("--episodes", args.episodes), ("--episode-length", args.episode_length)):
+        if value is not None:
+            cmd += [flag, str(value)]
+    return cmd + [
+        "--workers",
+        str(args.workers),
+        "--worker-index",
+        str(index),
+        "--partial",
+        str(partial),
+    ]
+
+
+def measure_all(runs: list[Run], args, out_dir: Path) -> list[tuple[list[dict], dict]]:
+    """Every run's rows and record, in plan order.
+
+    With ``--workers N`` the runs are dealt round-robin to N processes, each with one XLA
+    thread (``PJRT_NPROC=1``): one process per core is the way to use both cores of a
+    dispatch-bound loop (docs/benchmarks.md).
+    """
+    if args.workers == 1:
+        cache: dict = {}
+        return [measure(run, args, cache) for run in runs]
+    partials = [out_dir / f".worker-{k}.json" for k in range(args.workers)]
+    env = dict(os.environ, PJRT_NPROC="1")
+    procs = [
+        subprocess.Popen(_worker_command(args, k, partials[k]), env=env)
+        for k in range(args.workers)
+    ]
+    if any(proc.wait() != 0 for proc in procs):
+        raise RuntimeError("a study worker failed (its error is printed above)")
+    results: list = [None] * len(runs)
+    for k, partial in enumerate(partials):
+        for offset, item in enumerate(json.loads(partial.read_text())):
+            results[k + offset * args.workers] = (item["rows"], item["record"])
+        partial.unlink()
+    return results
+
+
+def run_worker(args) -> None:
+    runs = plan(args)[args.worker_index :: args.workers]
+    cache: dict = {}
+    results = [measure(run, args, cache) for run in runs]
+    io.atomic_write_json(args.partial, [{"rows": r, "record": rec} for r, rec in results])
+
+
+def run_study(args) -> dict:
+    runs = plan(args)
+    out_dir = io.create_run_dir(args.out / args.name, args.overwrite)
+    results = measure_all(runs, args, out_dir)
+    rows = [row for run_rows, _ in results for row in run_rows]
+    records = [record for _, record in results]
+    write_csv(out_dir / "study.csv", rows)
+    study = {
+        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "environment": io.environment_manifest(),
+        "runs": records,
+    }
+    io.atomic_write_json(out_dir / "study.json", study)
+    if not args.no_plot:
+        try:
+            from figures.study import plot_study
+
+            study["figure"] = str(plot_study(out_dir / "study.json"))
+        except ImportError as err:  # matplotlib is the [figures] extra
+            study["figure"] = f"skipped: {err}"
+    return study
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    buffer = stdio.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    io.atomic_write_bytes(path, buffer.getvalue().encode())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m train.study", description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--seed", type=int, default=0, help="base seed; seed keys are split from it")
+    p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
+    p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    p.add_argument("--configurations", nargs="+", choices=list(HARDER), default=list(HARDER))
+    p.add_argument(
+        "--harder-variants", nargs="+", choices=list(VARIANTS), default=list(HARDER_VARIANTS)
+    )
+    p.add_argument("--episodes", type=int, help="override every run's episodes (smoke tests)")
+    p.add_argument("--episode-length", type=int, help="override every run's episode length")
+    p.add_argument("--out", type=Path, default=Path("runs"))
+    p.add_argument("--name", default="study")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--no-plot", action="store_true")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes, each with one XLA thread (2 on a 2-core CPU: one per core)",
+    )
+    p.add_argument("--worker-index", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--partial", type=Path, help=argparse.SUPPRESS)
+    return p
+
+
+def main(argv=None) -> dict:
+    args = build_parser().parse_args(argv)
+    if args.seeds < 1:
+        fail(f"seeds={args.seeds} is out of range: allowed an integer >= 1")
+    if args.workers < 1:
+        fail(f"workers={args.workers} is out of range: allowed an integer >= 1")
+    if args.worker_index is not None:
+        return run_worker(args)
+    for name in ("episodes", "episode_length"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            fail(f"{name}={value} is out of range: allowed an integer >= 1")
+    try:
+        plan(args)  # every configuration is validated before any work
+        return run_study(args)
+    except (ValueError, FileExistsError) as err:
+        fail(f"{err}")
+
+
+if __name__ == "__main__":
+    main()
