@@ -3,7 +3,11 @@
 Prints one JSON object: steps/s of the paper's 2 drones x 2 users x 2 pilots
 configuration for 1, 64 and 4096 parallel environments, and, when gymnax is
 installed (``pip install -e .[bench]``), gymnax's CartPole-v1 through the same
-harness in the same process, with the ratio jaxuav / CartPole.
+harness in the same process, with the ratio jaxuav / CartPole; and, when jaxmarl
+is installed (``pip install -e .[jaxmarl]``), the same configuration through
+:class:`jaxuav.wrappers.JaxMARLEnv` (dict actions, rewards and dones, JaxMARL's
+auto-reset), with the ratio adapter / core. The harness keeps the rewards only, so
+XLA drops the observations of every environment alike.
 
     python bench/env_throughput.py                 # XLA's default CPU thread pool
     PJRT_NPROC=1 python bench/env_throughput.py    # one thread per process
@@ -18,6 +22,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 
 import jax
@@ -78,6 +83,26 @@ def jaxuav_runner(num_envs: int, num_steps: int):
     )
 
 
+def jaxmarl_runner(num_envs: int, num_steps: int):
+    from jaxuav.wrappers import JaxMARLEnv
+
+    cfg = jaxuav.EnvConfig()
+    env = JaxMARLEnv(cfg, jaxuav.default_params(cfg, jax.random.key(0)))
+    joint = jaxuav.action_space(cfg)
+
+    def sample_action(key):
+        # The core's draw, handed out per agent: both runners spend the same on randomness,
+        # so the ratio is the cost of the dict interface and of JaxMARL's auto-reset.
+        action = joint.sample(key)
+        return {agent: action[a] for a, agent in enumerate(env.agents)}
+
+    def step(key, state, actions):
+        obs, state, reward, dones, _ = env.step(key, state, actions)
+        return obs, state, jnp.stack([reward[agent] for agent in env.agents]), dones
+
+    return make_runner(env.reset, step, sample_action, num_envs, num_steps)
+
+
 def cartpole_runner(num_envs: int, num_steps: int):
     import gymnax
 
@@ -104,12 +129,33 @@ def main(argv=None) -> dict:
         have_gymnax = True
     except ImportError:
         have_gymnax = False
+    try:
+        # jaxmarl prints a line about its submodules on import, past contextlib's
+        # redirect: point the stdout file descriptor at stderr meanwhile (JSON only on stdout).
+        sys.stdout.flush()
+        saved = os.dup(1)
+        os.dup2(2, 1)
+        try:
+            import jaxuav.wrappers.jaxmarl_env  # noqa: F401
+        finally:
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)
+        have_jaxmarl = True
+    except ImportError:
+        have_jaxmarl = False
 
     results = []
     for num_envs in args.envs:
         num_steps = max(10, min(args.max_steps, int(args.transitions // num_envs)))
         runner = jaxuav_runner(num_envs, num_steps)
         row = {"jaxuav": measure(runner, num_envs, num_steps, args.repeats)}
+        if have_jaxmarl:
+            runner = jaxmarl_runner(num_envs, num_steps)
+            row["jaxmarl_adapter"] = measure(runner, num_envs, num_steps, args.repeats)
+            row["ratio_jaxmarl_adapter_over_jaxuav"] = (
+                row["jaxmarl_adapter"]["steps_per_s"] / row["jaxuav"]["steps_per_s"]
+            )
         if have_gymnax:
             runner = cartpole_runner(num_envs, num_steps)
             row["cartpole"] = measure(runner, num_envs, num_steps, args.repeats)
@@ -128,6 +174,7 @@ def main(argv=None) -> dict:
         "cpu_count": os.cpu_count(),
         "machine": platform.machine(),
         "gymnax": have_gymnax,
+        "jaxmarl": have_jaxmarl,
         "results": results,
     }
     print(json.dumps(report, indent=2))

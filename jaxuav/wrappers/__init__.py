@@ -4,9 +4,11 @@
   importing it registers ``"jaxuav/UAVMIMO-v0"``.
 * :class:`UAVParallelEnv` (``pip install "jaxuav[pettingzoo]"``): a PettingZoo
   ``ParallelEnv``, one agent per drone.
+* :class:`JaxMARLEnv` (``pip install "jaxuav[jaxmarl]"``): a JaxMARL
+  ``MultiAgentEnv``; pure JAX, so it jits and vmaps like the core.
 
-Both step the same jitted core (:class:`jaxuav.wrappers.host.HostEnv`) one transition
-at a time; for throughput, vmap :func:`jaxuav.step` instead.
+The first two step the same jitted core (:class:`jaxuav.wrappers.host.HostEnv`) one
+transition at a time; for throughput, vmap :func:`jaxuav.step` or :class:`JaxMARLEnv`.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 _ADAPTERS = {
     "GymnasiumEnv": ("jaxuav.wrappers.gymnasium_env", "gymnasium"),
     "UAVParallelEnv": ("jaxuav.wrappers.pettingzoo_env", "pettingzoo"),
+    "JaxMARLEnv": ("jaxuav.wrappers.jaxmarl_env", "jaxmarl"),
 }
 
 __all__ = sorted(_ADAPTERS)
