@@ -58,6 +58,14 @@ def _curves(ax, runs, title):
     ax.legend(fontsize=7, loc="lower right")
 
 
+def _fraction_axes(ax, ylabel: str, title: str, legend_loc: str) -> None:
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc=legend_loc)
+    ax.grid(alpha=0.3)
+
+
 def plot_study(json_path: Path, out: Path | None = None) -> Path:
     json_path = Path(json_path)
     runs = json.loads(json_path.read_text())["runs"]
@@ -76,11 +84,12 @@ def plot_study(json_path: Path, out: Path | None = None) -> Path:
         labels = [r["variant"] for r in variants]
         b.set_xticks(range(len(variants)), labels, rotation=35, ha="right", fontsize=7)
         b.axhline(0.97, color="k", ls="--", lw=0.8, label="97 %")
-        b.set_ylim(0, 1.05)
-        b.set_ylabel("greedy settled value / exact optimum, per seed")
-        b.set_title("(b) greedy policy per seed (label: wall time, all seeds)")
-        b.legend(fontsize=7, loc="lower right")
-        b.grid(alpha=0.3)
+        _fraction_axes(
+            b,
+            "greedy settled value / exact optimum, per seed",
+            "(b) greedy policy per seed (label: wall time, all seeds)",
+            "lower right",
+        )
     if harder:
         names = sorted(
             {r["configuration"] for r in harder}, key=[r["configuration"] for r in harder].index
@@ -96,11 +105,9 @@ def plot_study(json_path: Path, out: Path | None = None) -> Path:
         c.scatter([], [], marker="v", color="k", label="worst seed")
         c.set_xticks(range(len(names)), names, rotation=20)
         c.axhline(0.95, color="k", ls="--", lw=0.8)
-        c.set_ylim(0, 1.05)
-        c.set_ylabel("greedy settled value / best known value")
-        c.set_title("(c) harder configurations")
-        c.legend(fontsize=7, loc="lower left")
-        c.grid(alpha=0.3)
+        _fraction_axes(
+            c, "greedy settled value / best known value", "(c) harder configurations", "lower left"
+        )
     if collapse:
         _curves(d, collapse, "(d) compressed paper schedule: replay memory size")
     for ax in (a, b, c, d):

@@ -110,7 +110,13 @@ def sample_n_step(
     n_step_reward = jnp.sum(jnp.where(included, powers * reward, 0.0), axis=-1)
     summed = jnp.sum(included, axis=-1)  # m >= 1: slot i itself is always included
     last = (idx + summed - 1) % capacity
-    batch = jax.tree.map(lambda buf: take(buf, last), state.data)
-    batch = batch.replace(obs=take(state.data.obs, idx), action=take(state.data.action, idx))
-    batch = batch.replace(reward=n_step_reward)
+    data = state.data
+    batch = Transition(
+        obs=take(data.obs, idx),
+        action=take(data.action, idx),
+        reward=n_step_reward,
+        next_obs=take(data.next_obs, last),
+        terminated=take(data.terminated, last),
+        episode_end=take(data.episode_end, last),
+    )
     return batch, discount ** summed.astype(reward.dtype)

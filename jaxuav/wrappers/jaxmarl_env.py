@@ -41,7 +41,7 @@ from jaxmarl.environments.multi_agent_env import MultiAgentEnv
 from jaxmarl.environments.spaces import Box, Discrete
 
 from jaxuav.config import EnvConfig, EnvParams, default_params
-from jaxuav.env import EnvState, observation_size, reset_env
+from jaxuav.env import EnvState, observation_size, observe, reset_env
 from jaxuav.env import step_env as core_step_env
 
 
@@ -108,8 +108,6 @@ class JaxMARLEnv(MultiAgentEnv):
         return self._as_dict(self._per_agent_obs(obs)), state
 
     def get_obs(self, state: EnvState) -> dict:
-        from jaxuav.env import observe
-
         return self._as_dict(self._per_agent_obs(observe(state, self.cfg)))
 
     def step_env(self, key: jax.Array, state: EnvState, actions: dict):
