@@ -234,13 +234,14 @@ class LazyAdam:
           current: :meth:`read` of those rows (what the gradient was taken at).
           row_grads: ``[B, H]`` gradient with respect to ``kernel[rows]``, per sample.
           head_grads: gradient of every other leaf; the kernel entry is ignored.
-          enabled: scalar bool.
+          enabled: scalar bool, or the Python ``True`` where every step is known to learn
+            (the steady phase), which compiles no gate.
           phase_count: the step count as an unbatched value (see the module docstring).
           phase: static; see :meth:`read`.
           kernel_grad: with ``phase="dense"``, the dense ``[S, H]`` gradient of the kernel
             in place of ``row_grads`` (then ``current`` and ``row_grads`` are unused).
         """
-        count = state.count + enabled.astype(jnp.int32)
+        count = state.count + (1 if enabled is True else jnp.asarray(enabled, jnp.int32))
         c = state.count if phase_count is None else jnp.asarray(phase_count, jnp.int32)
         head_params = _head_of(params)
         head, head_state = self._head.update(_head_of(head_grads), state.head, head_params)
@@ -265,9 +266,9 @@ class LazyAdam:
             same = (rows[:, None] == rows[None, :]).astype(row_grads.dtype)
             summed = same @ row_grads  # a row drawn twice gets its summed gradient, both times
             new_rows = (*self._row_step(current, summed, count), jnp.full_like(rows, count))
-            # A disabled step keeps what was stored, not the caught-up values.
-            old_rows = tuple(x[rows] for x in stored)
-            new_rows = _gated(enabled, new_rows, old_rows)
+            if enabled is not True:
+                # A disabled step keeps what was stored, not the caught-up values.
+                new_rows = _gated(enabled, new_rows, tuple(x[rows] for x in stored))
             return tuple(x.at[rows].set(r) for x, r in zip(stored, new_rows, strict=True))
 
         if phase == "dense":
@@ -375,6 +376,9 @@ def _quadrature_error(b1, b2, eps, window, dense_until, bias_until) -> float:
 
 
 def _gated(enabled, new, old):
+    """``new`` where ``enabled``, else ``old``; a Python ``True`` (a static promise) adds no op."""
+    if enabled is True:
+        return new
     return jax.tree.map(lambda n, o: jnp.where(enabled, n, o), new, old)
 
 

@@ -37,11 +37,14 @@ import optax
 from flax import struct
 
 import jaxuav
-from train import replay
+from train import replay, threefry
 from train.config import DQNConfig
 from train.lazy_adam import PHASES, LazyAdam, LazyAdamState
 from train.network import QNetwork, q_from_input_rows
 from train.sparse_adam import SparseAdam
+
+# Same bits, fewer ops per draw inside the step (train/threefry.py).
+threefry.unroll_on_cpu()
 
 # Per-episode sums of these info entries are recorded when the environment provides them.
 INFO_SUMS = ("team_reward", "stream_reward")
@@ -374,7 +377,8 @@ def make_chunk(
         )
         carry = carry.replace(memory=replay.add(carry.memory, transition))
         # Once the memory holds a batch every step learns (learn gates the first steps).
-        can_learn = replay.can_sample(carry.memory, batch_size)
+        # In the steady phase the memory is long full: a static True compiles no gate.
+        can_learn = True if phase == "steady" else replay.can_sample(carry.memory, batch_size)
         params, opt_state, loss = learn(carry, key_sample, can_learn, count, phase)
         carry = carry.replace(
             params=params,
@@ -393,7 +397,7 @@ def make_chunk(
         record = {
             "episode_reward": reward,
             "loss": jnp.where(can_learn, loss, 0.0),
-            "learned": can_learn.astype(jnp.float32),
+            "learned": jnp.asarray(can_learn, jnp.float32),
         }
         record.update({k: info[k] for k in INFO_SUMS if k in info})
         if "uav_xy_m" in info:

@@ -57,7 +57,15 @@ def add(state: ReplayState, transition: Transition) -> ReplayState:
     """Write one transition per agent at ``position``, overwriting the oldest when full."""
     chex.assert_trees_all_equal_dtypes(transition, jax.tree.map(lambda x: x[:, 0], state.data))
     capacity = state.data.reward.shape[1]
-    data = jax.tree.map(lambda buf, x: buf.at[:, state.position].set(x), state.data, transition)
+    # A masked select rather than .at[].set: under a vmap over seeds the latter is a
+    # batched scatter, which XLA lowers to more ops inside the training scan.
+    hit = jnp.arange(capacity) == state.position
+
+    def write(buf, x):
+        mask = hit.reshape((1, capacity) + (1,) * (buf.ndim - 2))
+        return jnp.where(mask, x[:, None], buf)
+
+    data = jax.tree.map(write, state.data, transition)
     return ReplayState(
         data=data,
         position=(state.position + 1) % capacity,
