@@ -4,6 +4,9 @@ Each variant runs in its own subprocess (so that peak memory is its own) and
 prints JSON; the parent prints one JSON report with the ratios to the
 reference measured in the same run:
 
+* ``anchor``: a minimal single-agent DQN with the paper's network on gymnax CartPole
+  (``bench/anchor_dqn.py``, extra ``[bench]``): what one scan-compiled DQN step costs
+  on this machine; ``ratio_vs_anchor`` is each variant's steps/s over the anchor's;
 * ``reference``: the same algorithm written the straightforward way: a dense
   ``one_hot(state) @ W1`` input layer and ``optax.adam``;
 * ``ours``: the default optimiser ``"adam"``, the paper's Adam computed lazily and
@@ -36,7 +39,7 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS = ("reference", "ours", "ours_dense", "ours_sparse", "adam_floor")
+VARIANTS = ("anchor", "reference", "ours", "ours_dense", "ours_sparse", "adam_floor")
 OPTIMIZER = {"reference": "adam_dense", "ours": "adam", "ours_dense": "adam_dense"}
 
 
@@ -62,6 +65,10 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
 
     if variant == "adam_floor":
         return adam_floor(seeds, episode_length, repeats)
+    if variant == "anchor":
+        from anchor_dqn import time_anchor
+
+        return time_anchor(episode_length, repeats, seeds)
     cfg = preset(
         "paper",
         num_episodes=1,
@@ -170,8 +177,10 @@ def main(argv=None) -> dict:
             out = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
             rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     for row in rows:
-        ref = next(r for r in rows if r["seeds"] == row["seeds"] and r["variant"] == "reference")
-        row["ratio_vs_reference"] = row["steps_per_s"] / ref["steps_per_s"]
+        for name in ("reference", "anchor"):
+            ref = [r for r in rows if r["seeds"] == row["seeds"] and r["variant"] == name]
+            if ref:
+                row[f"ratio_vs_{name}"] = row["steps_per_s"] / ref[0]["steps_per_s"]
     import jax
 
     report = {

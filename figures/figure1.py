@@ -1,6 +1,7 @@
-"""Figure 1 of the paper from a saved run: cumulative reward per episode, stacked by (user, pilot).
+"""Figure 1 of the paper from saved runs: cumulative reward per episode, stacked by (user, pilot).
 
     python -m figures.figure1 runs/<run> [--out figure1.png]
+    python -m figures.figure1 runs/<seed0> runs/<seed1> --out figure1.png   # runs as seeds
 
 Dashed lines: the relaxed optimum (the paper's benchmark) and the exact lattice
 optimum, per episode, from the run's ``benchmarks.json``.
@@ -33,13 +34,25 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
     return (c[..., n] - c[..., lo]) / (n - lo)
 
 
-def plot_run(run_dir: Path, out: Path | None = None, window: int = 50, lines=None) -> Path:
-    """Draw the figure; ``lines`` maps a label to a horizontal reference value."""
-    run_dir = Path(run_dir)
-    m = io.load_npz(run_dir / "metrics.npz")
+def load_runs(run_dirs) -> dict:
+    """The runs' metrics with their seeds side by side, cut to the episodes all of them hold."""
+    runs = [io.load_npz(Path(d) / "metrics.npz") for d in run_dirs]
+    keys = set.intersection(*(set(m) for m in runs))
+    episodes = min(m["episode_reward"].shape[1] for m in runs)
+    return {k: np.concatenate([m[k][:, :episodes] for m in runs]) for k in keys}
+
+
+def plot_run(run_dir, out: Path | None = None, window: int = 50, lines=None) -> Path:
+    """Draw the figure of one run or of several (a list: their seeds pooled).
+
+    ``lines`` maps a label to a horizontal reference value. The legend sits below the
+    axes, so it never covers a curve.
+    """
+    run_dirs = [Path(d) for d in (run_dir if isinstance(run_dir, list | tuple) else [run_dir])]
+    m = load_runs(run_dirs)
     team = m.get("team_reward", m["episode_reward"][..., 0])  # [S, E]
     episodes = np.arange(1, team.shape[1] + 1)
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 5.2))
     if "stream_reward" in m:
         streams = m["stream_reward"].mean(axis=0)  # [E, G, W]
         num_users, num_pilots = streams.shape[1:]
@@ -59,10 +72,11 @@ def plot_run(run_dir: Path, out: Path | None = None, window: int = 50, lines=Non
         ax.axhline(value, ls="--", lw=1.4, color=colour, label=label)
     ax.set_xlabel("episode")
     ax.set_ylabel("cumulative reward")
-    ax.set_title(f"{run_dir.name}: {team.shape[0]} seed(s)")
-    ax.legend(loc="lower right", fontsize=8)
+    names = ", ".join(d.name for d in run_dirs)
+    ax.set_title(f"{names}: {team.shape[1]} episodes, {team.shape[0]} seed(s)")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=8)
     fig.tight_layout()
-    out = Path(out) if out else run_dir / "figure1.png"
+    out = Path(out) if out else run_dirs[0] / "figure1.png"
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
@@ -84,13 +98,13 @@ def benchmark_lines(run_dir: Path, steps_per_episode: int) -> dict:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run_dir", type=Path)
+    p.add_argument("run_dir", type=Path, nargs="+", help="one run, or several drawn as seeds")
     p.add_argument("--out", type=Path)
     p.add_argument("--window", type=int, default=50)
     args = p.parse_args(argv)
-    manifest = json.loads((args.run_dir / "manifest.json").read_text())
+    manifest = json.loads((args.run_dir[0] / "manifest.json").read_text())
     length = manifest["config"]["env"]["episode_length"]
-    lines = benchmark_lines(args.run_dir, length)
+    lines = benchmark_lines(args.run_dir[0], length)
     print(plot_run(args.run_dir, args.out, args.window, lines))
 
 

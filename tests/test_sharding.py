@@ -153,3 +153,39 @@ def test_cli_refuses_partial_process_flags(tmp_path, capsys):
             main(["--preset", "tiny", *flags, "--out", str(tmp_path)])
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # refused before a run directory was made
+
+
+def test_worker_count_is_the_largest_divisor_of_the_seeds_that_fits_the_cores():
+    assert sharding.worker_count(2, 2) == 2
+    assert sharding.worker_count(8, 2) == 2
+    assert sharding.worker_count(3, 2) == 1
+    assert sharding.worker_count(6, 4) == 3
+    assert sharding.worker_count(1, 16) == 1
+    with pytest.raises(ValueError, match="num_seeds"):
+        sharding.worker_count(0, 2)
+
+
+@pytest.mark.skipif(sharding.cores() < 2, reason="needs two cores")
+def test_default_run_uses_a_worker_per_core_with_one_workers_numbers(tmp_path):
+    common = [sys.executable, "-m", "train.dqn", "--preset", "tiny", "--seeds", "2"]
+    common += ["--episodes", "6", "--chunk-episodes", "3", "--out", str(tmp_path)]
+    common += ["--no-plot", "--no-progress", "--no-reference"]
+    env = _env()
+    env.pop("JAX_PLATFORMS")
+    env.pop("PJRT_NPROC", None)
+    for name, extra in (("default", []), ("one", ["--devices", "1"])):
+        done = subprocess.run(
+            [*common, "--name", name, *extra], env=env, capture_output=True, text=True, cwd=ROOT
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
+    manifest = json.loads((tmp_path / "default" / "manifest.json").read_text())
+    assert manifest["placement"] == {"devices": 2, "processes": 2}
+    assert manifest["seeds_per_call"] == 1 and manifest["finished"]
+    one = json.loads((tmp_path / "one" / "manifest.json").read_text())
+    assert one["placement"] == {"devices": 1, "processes": 1}
+    for name in ("metrics.npz", "checkpoint.npz"):
+        default, alone = np.load(tmp_path / "default" / name), np.load(tmp_path / "one" / name)
+        assert default.files == alone.files
+        for k in default.files:
+            np.testing.assert_array_equal(default[k], alone[k], err_msg=f"{name}:{k}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["default", "one"]

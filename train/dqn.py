@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import socket
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -217,9 +221,99 @@ def summarise(run_dir: Path, metrics: dict, steps_per_episode: int, bench: dict)
     return summary
 
 
+def _default_placement(args, argv) -> list:
+    """With no placement flags on a CPU: one single-threaded worker process per core.
+
+    This process becomes process 0 of a ``jax.distributed`` run on 127.0.0.1 and starts
+    the others (the same command with ``--process-id k``); each computes its own seeds,
+    process 0 writes the run. The numbers are those of one process (tested). Returns the
+    started workers.
+    """
+    given = (args.devices, args.coordinator, args.num_processes, args.process_id)
+    if any(v is not None for v in given) or os.environ.get("JAX_PLATFORMS", "cpu") != "cpu":
+        return []
+    if _backend_started() or _accelerator_installed():  # in a JAX program, or not a CPU
+        return []
+    num_seeds = args.seeds
+    if args.resume is not None:
+        try:
+            manifest = io.load_json(Path(args.resume) / "manifest.json")
+        except (OSError, io.RunFileError):
+            return []  # load_run reports it
+        num_seeds = manifest.get("num_seeds") if isinstance(manifest, dict) else None
+    if not isinstance(num_seeds, int) or num_seeds < 1:
+        return []
+    if args.resume is None:
+        try:
+            config_from_args(args)
+        except ValueError:
+            return []  # main reports it, once
+    os.environ.setdefault("PJRT_NPROC", "1")
+    count = sharding.worker_count(num_seeds, sharding.cores())
+    if count == 1:
+        return []
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        address = f"127.0.0.1:{s.getsockname()[1]}"
+    args.coordinator, args.num_processes, args.process_id = address, count, 0
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    common = [sys.executable, "-m", "train.dqn", *argv, "--no-progress", "--no-plot"]
+    workers = []
+    for k in range(1, count):
+        log = tempfile.TemporaryFile(mode="w+")  # shown only if the worker fails
+        cmd = [*common, "--coordinator", address, "--num-processes", str(count)]
+        cmd += ["--process-id", str(k)]
+        process = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=log)
+        workers.append((process, log))
+    return workers
+
+
+def _accelerator_installed() -> bool:
+    """Whether a JAX GPU or TPU plugin is installed (then the default backend is not the CPU)."""
+    import importlib.metadata
+
+    names = (d.metadata["Name"] or "" for d in importlib.metadata.distributions())
+    prefixes = ("jax-cuda", "jax_cuda", "jax-rocm", "jax_rocm", "libtpu")
+    return any(n.lower().startswith(prefixes) for n in names)
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # a JAX release that moved it: assume the worst
+        return True
+    return backends_are_initialized()
+
+
+def _finish(workers, succeeded: bool) -> None:
+    """Wait for the workers of a run that succeeded; stop those of one that did not."""
+    if workers and succeeded:
+        jax.distributed.shutdown()  # the workers wait at its barrier before they exit
+    for process, log in workers:
+        if not succeeded:
+            process.terminate()
+        if process.wait() != 0 and succeeded:
+            log.seek(0)
+            sys.stderr.write(log.read()[-3000:])
+            fail(f"worker process {process.args[-1]} exited with status {process.returncode}")
+        log.close()
+
+
 def main(argv=None) -> dict:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
+    workers = _default_placement(args, argv)
+    succeeded = False
+    try:
+        summary = _main(args, t0)
+        succeeded = True
+        return summary
+    finally:
+        _finish(workers, succeeded)
+
+
+def _main(args, t0) -> dict:
     _start_processes(args)
     try:
         mesh = sharding.seed_mesh(args.devices)

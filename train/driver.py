@@ -56,13 +56,31 @@ def _chunk_size(config: DQNConfig) -> int:
     return chunk
 
 
-def compiled_chunk(config: DQNConfig, mesh=None):
+def default_seeds_per_call() -> int | None:
+    """Seeds one compiled chunk call computes: 1 on a CPU, every seed elsewhere (``None``).
+
+    A CPU runs a vmap over seeds no faster than the seeds one after another (the step is
+    bound by per-op cost, not arithmetic; docs/benchmarks.md), and one seed per call makes
+    every seed's numbers independent of how many seeds share a device: a run over one
+    device and over several, or a seed trained alone, agree bit for bit. An accelerator
+    batches the seeds of a device into one call.
+    """
+    return 1 if jax.default_backend() == "cpu" else None
+
+
+def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | None = "auto"):
     """``(init_seeds(keys) -> carry, chunk(carry, first) -> (carry, metrics))``, vmapped, jitted.
 
     With a ``mesh`` (:func:`train.sharding.seed_mesh`) the seed axis of the carry and
     the metrics is sharded over its devices and every device runs the same compiled
     chunk on its own seeds (:func:`train.sharding.per_device`); the numbers do not change.
+    ``seeds_per_call`` (``None``: all of a device's seeds; ``"auto"``:
+    :func:`default_seeds_per_call`) is how many seeds one call of the compiled chunk
+    computes; it is part of a run's numbers, so a run keeps it (the manifest's
+    ``seeds_per_call``).
     """
+    if seeds_per_call == "auto":
+        seeds_per_call = default_seeds_per_call()
     init, run = make_chunk(config)
     chunk = _chunk_size(config)
 
@@ -99,15 +117,39 @@ def compiled_chunk(config: DQNConfig, mesh=None):
         # which a donating call would then be handed twice.
         return jax.tree.map(jnp.copy, carry)
 
+    if seeds_per_call is not None:
+        device_run = _in_groups(jitted_run, seeds_per_call)
+    elif mesh is not None:
+        device_run = _at_least_two_seeds(jitted_run)
+    else:
+        device_run = jitted_run
     if mesh is None:
-        return init_seeds, jitted_run
-
-    padded_run = _at_least_two_seeds(jitted_run)
+        return init_seeds, device_run
 
     def run_seeds(carry, first):
-        return sharding.per_device(padded_run, mesh, carry, first)
+        return sharding.per_device(device_run, mesh, carry, first)
 
     return init_seeds, run_seeds
+
+
+def _in_groups(fn, size: int):
+    """``fn`` on a seed batch, called on consecutive groups of ``size`` seeds.
+
+    The calls are dispatched asynchronously, so devices given one group each run at the
+    same time (:func:`train.sharding.per_device`).
+    """
+
+    def grouped(tree, *args):
+        num_seeds = jax.tree.leaves(tree)[0].shape[0]
+        if num_seeds <= size:
+            return fn(tree, *args)
+        outputs = [
+            fn(jax.tree.map(lambda x, i=i: x[i : i + size], tree), *args)
+            for i in range(0, num_seeds, size)
+        ]
+        return jax.tree.map(lambda *parts: jnp.concatenate(parts), *outputs)
+
+    return grouped
 
 
 def _at_least_two_seeds(fn):
@@ -115,7 +157,7 @@ def _at_least_two_seeds(fn):
 
     XLA drops a vmapped axis of size 1 and then lowers the network's dots through
     another kernel, whose last bits differ; with two copies a device holding one
-    seed computes exactly what the unsharded run computes for it.
+    seed computes exactly what the unsharded run computes for it (``seeds_per_call=None``).
     """
 
     def padded(tree, *args):
@@ -229,15 +271,22 @@ def run(
     check_memory(config, num_seeds)
     run_dir = Path(run_dir)
     placement = _placement(mesh)
+    per_call = default_seeds_per_call()
     writer = sharding.is_writer()
     if writer:
         io.create_run_dir(run_dir, overwrite)
         manifest = write_manifest(
-            run_dir, config, base_seed, num_seeds, episodes_done=0, placement=placement
+            run_dir,
+            config,
+            base_seed,
+            num_seeds,
+            episodes_done=0,
+            placement=placement,
+            seeds_per_call=per_call,
         )
     else:
         manifest = {}
-    init_seeds, run_seeds = compiled_chunk(config, mesh)
+    init_seeds, run_seeds = compiled_chunk(config, mesh, per_call)
     carry = init_seeds(seed_keys(base_seed, num_seeds))
     bar = Progress(config.num_episodes) if progress and writer else None
     return _train_loop(config, run_dir, carry, 0, None, manifest, run_seeds, bar, stop_after_chunks)
@@ -274,7 +323,8 @@ def resume(run_dir: Path, progress: bool = True, stop_after_chunks: int | None =
     run_dir = Path(run_dir)
     config, manifest = load_run(run_dir)
     sharding.check_seeds(manifest["num_seeds"], mesh)
-    init_seeds, run_seeds = compiled_chunk(config, mesh)
+    # Runs written before the manifest kept it computed all of a device's seeds per call.
+    init_seeds, run_seeds = compiled_chunk(config, mesh, manifest.get("seeds_per_call"))
     checkpoint = run_dir / "checkpoint.npz"
     if checkpoint.exists():
         template = carry_template(config, manifest["num_seeds"])

@@ -1,0 +1,40 @@
+"""Figure 1 from one run and from several runs drawn as seeds."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("matplotlib")
+
+from figures import figure1  # noqa: E402
+from train import io  # noqa: E402
+
+
+def _fake_run(path, seeds, episodes, offset):
+    path.mkdir()
+    rng = np.random.default_rng(offset)
+    team = offset + rng.random((seeds, episodes)).astype(np.float32)
+    io.atomic_write_npz(
+        path / "metrics.npz",
+        {
+            "episode_reward": np.stack([team, team], axis=-1),
+            "team_reward": team,
+            "stream_reward": np.repeat(team[..., None, None] / 4, 2, -1).repeat(2, -2),
+        },
+    )
+    manifest = {"config": {"env": {"episode_length": 10}}}
+    (path / "manifest.json").write_text(json.dumps(manifest))
+
+
+def test_several_runs_pool_their_seeds_over_their_common_episodes(tmp_path):
+    _fake_run(tmp_path / "a", 1, 30, 0)
+    _fake_run(tmp_path / "b", 2, 20, 5)
+    pooled = figure1.load_runs([tmp_path / "a", tmp_path / "b"])
+    assert pooled["team_reward"].shape == (3, 20)
+    a = io.load_npz(tmp_path / "a" / "metrics.npz")["team_reward"]
+    np.testing.assert_array_equal(pooled["team_reward"][0], a[0, :20])
+    out = figure1.plot_run([tmp_path / "a", tmp_path / "b"], tmp_path / "f.png", window=5)
+    assert out.stat().st_size > 10_000
+    figure1.main([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "g.png")])
+    assert (tmp_path / "g.png").exists()
