@@ -14,7 +14,7 @@ team reward (mean over seeds, band = min..max over seeds).
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from train import io  # noqa: E402
+from train.errors import fail, file_errors_as_one_line  # noqa: E402
 
 
 def moving_average(x: np.ndarray, window: int) -> np.ndarray:
@@ -87,7 +88,14 @@ def benchmark_lines(run_dir: Path, steps_per_episode: int) -> dict:
     path = Path(run_dir) / "benchmarks.json"
     if not path.exists():
         return {}
-    bench = json.loads(path.read_text())
+    try:
+        bench = io.load_json(path)
+    except io.RunFileError as err:
+        print(
+            f"{err}: drawn without reference lines (train.dqn --resume rewrites it)",
+            file=sys.stderr,
+        )
+        return {}
     lines = {"relaxed optimum (paper)": bench["relaxed_interference_free_per_step"]}
     if bench.get("exact_lattice_per_step") is not None:
         lines["exact lattice optimum"] = bench["exact_lattice_per_step"]
@@ -102,10 +110,20 @@ def main(argv=None):
     p.add_argument("--out", type=Path)
     p.add_argument("--window", type=int, default=50)
     args = p.parse_args(argv)
-    manifest = json.loads((args.run_dir[0] / "manifest.json").read_text())
-    length = manifest["config"]["env"]["episode_length"]
-    lines = benchmark_lines(args.run_dir[0], length)
-    print(plot_run(args.run_dir, args.out, args.window, lines))
+    if args.window < 1:
+        fail(f"--window {args.window} is out of range: allowed an integer >= 1 (episodes)")
+    try:
+        manifests = [io.load_manifest(d) for d in args.run_dir]
+        for d in args.run_dir:
+            io.load_npz(d / "metrics.npz")
+        length = manifests[0]["config"].get("env", {}).get("episode_length")
+        if not isinstance(length, int) or length < 1:
+            raise io.RunFileError(f"{args.run_dir[0] / 'manifest.json'} has no episode_length")
+        lines = benchmark_lines(args.run_dir[0], length)
+    except ValueError as err:  # RunFileError names the file
+        fail(str(err))
+    with file_errors_as_one_line():
+        print(plot_run(args.run_dir, args.out, args.window, lines))
 
 
 if __name__ == "__main__":

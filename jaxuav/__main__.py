@@ -2,11 +2,18 @@
 
 import argparse
 import json
+import sys
+from typing import NoReturn
 
 import jax
 import jax.numpy as jnp
 
 import jaxuav
+
+
+def _fail(message: str) -> NoReturn:
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 def main(argv=None) -> dict:
@@ -15,6 +22,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    for flag, value, high in (("--envs", args.envs, 2**16), ("--steps", args.steps, 2**31 - 1)):
+        if not 1 <= value <= high:
+            _fail(f"{flag} {value} is out of range: allowed an integer in [1, {high}]")
+    if not 0 <= args.seed < 2**32:
+        _fail(f"--seed {args.seed} is out of range: allowed an integer in [0, 2**32 - 1]")
     cfg = jaxuav.EnvConfig()
     key_users, key_run = jax.random.split(jax.random.key(args.seed))
     params = jaxuav.default_params(cfg, key_users)

@@ -35,6 +35,11 @@ POWER_ACTION_SCOPES = ("all", "own_users")
 START_MODES = ("corners", "random")
 
 
+#: States, steps and counts are int32 inside the compiled programs.
+INT32_MAX = 2**31 - 1
+INT32_RANGE = f"an integer in [1, {INT32_MAX}]"
+
+
 def require(cond: bool, field: str, value, allowed: str) -> None:
     """Raise ``ValueError`` naming ``field``, ``value`` and the allowed range unless ``cond``."""
     if not cond:
@@ -89,7 +94,7 @@ class EnvConfig:
     def __post_init__(self):
         for name in ("num_uavs", "num_users", "num_pilots", "episode_length"):
             value = getattr(self, name)
-            require(_is_int(value) and value >= 1, name, value, "an integer >= 1")
+            require(_is_int(value) and 1 <= value <= INT32_MAX, name, value, INT32_RANGE)
         n = self.num_power_levels
         require(_is_int(n) and n >= 2, "num_power_levels", n, "an integer >= 2")
         require(
@@ -108,6 +113,13 @@ class EnvConfig:
             "lattice_spacing_m",
             spacing,
             f"a divisor of area_m={self.area_m} (area_m / spacing = {ratio:g} is not whole)",
+        )
+        require(
+            self.num_states <= INT32_MAX,
+            "lattice_spacing_m",
+            spacing,
+            f"a spacing whose one-hot state count cells·|G|·|W|·(n+1) = {self.num_states} "
+            f"fits an int32 (<= {INT32_MAX})",
         )
         require_choice("mu_mode", self.mu_mode, MU_MODES)
         require_choice("beta_convention", self.beta_convention, BETA_CONVENTIONS)
@@ -310,10 +322,16 @@ def validate_params(params: EnvParams, cfg: EnvConfig) -> None:
         require(bool(np.all(v > 0)), name, v.tolist(), "> 0")
     tau = values["pilot_length"]
     require(
-        bool(np.all((tau == np.round(tau)) & (tau >= cfg.num_pilots))),
+        bool(np.all((tau == np.round(tau)) & (tau >= 1))),
         "pilot_length",
         tau.tolist(),
-        f"an integer >= num_pilots={cfg.num_pilots} (orthogonal pilots need |W| <= tau)",
+        "an integer >= 1",
+    )
+    require(
+        bool(np.all(tau >= cfg.num_pilots)),
+        "num_pilots",
+        cfg.num_pilots,
+        f"<= pilot_length={tau.tolist()} (orthogonal pilots need |W| <= tau)",
     )
     m = values["num_antennas"]
     require(

@@ -144,8 +144,8 @@ def apply_actions(
     state: EnvState, action: jax.Array, params: EnvParams, cfg: EnvConfig
 ) -> EnvState:
     """Apply every drone's action, in drone-index order, to positions, levels and cursors."""
+    action = as_action_index(action, cfg)
     chex.assert_shape(action, (cfg.num_uavs,))
-    action = action.astype(jnp.int32)
     valid = (action >= 0) & (action < cfg.num_actions)
     # One gather from a static decode table: integer // and % would be re-expanded (sign
     # fix-ups and all) into every fused consumer of the decoded values.
@@ -166,6 +166,27 @@ def apply_actions(
         level = jnp.where(target, jnp.clip(level + delta[agent], 0, cfg.num_power_levels), level)
     cursor = jnp.where(is_power[:, None], jnp.stack([user, pilot], axis=-1), state.cursor)
     return EnvState(uav_cell=uav_cell, power_level=level, cursor=cursor, time=state.time)
+
+
+def as_action_index(action, cfg: EnvConfig) -> jax.Array:
+    """``action`` as int32 indices, every out-of-range value kept out of range.
+
+    Actions are indices: a float, bool or complex dtype raises ``TypeError`` naming it (a
+    static check, free under jit). A wider integer is clipped to ``[-1, num_actions]``
+    before it is narrowed to int32, so that no value wraps around onto a real action;
+    a concrete array is clipped on the host, before JAX narrows it (x64 off).
+    """
+    xp = jnp if isinstance(action, jax.Array) else np
+    action = xp.asarray(action)
+    if not np.issubdtype(action.dtype, np.integer):
+        raise TypeError(
+            f"action has dtype {action.dtype}: allowed an integer dtype (indices "
+            f"0..{cfg.num_actions - 1}; any other integer is a no-op)"
+        )
+    if action.dtype != np.int32:
+        low = 0 if np.issubdtype(action.dtype, np.unsignedinteger) else -1
+        action = xp.clip(action, np.asarray(low, action.dtype), cfg.num_actions)
+    return jnp.asarray(action).astype(jnp.int32)
 
 
 @functools.lru_cache(maxsize=64)

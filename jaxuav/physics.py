@@ -16,6 +16,7 @@ from __future__ import annotations
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxuav.config import BETA_CONVENTIONS, MU_MODES, PILOT_POWER_MODES, EnvParams
 
@@ -130,7 +131,15 @@ def sinr_from_gains(
 
     Returns:
       ``[G, W]`` SINR, linear; exactly 0 on inactive streams.
+
+    Raises:
+      ValueError: if a concrete ``power_w`` or ``pilot_power_w`` has a negative or NaN
+        entry. Under ``jit`` or ``vmap`` the powers are traced and not checked: a NaN
+        power then makes SINRs NaN and a negative one makes them meaningless (even
+        negative). The environment's powers are levels clipped to ``[0, p_max]``.
     """
+    _require_power(power_w, "power_w")
+    _require_power(pilot_power_w, "pilot_power_w")
     chex.assert_rank([beta, association, power_w, pilot_power_w], [2, 1, 2, 2])
     num_users, num_uavs = beta.shape
     chex.assert_shape(association, (num_users,))
@@ -146,6 +155,16 @@ def sinr_from_gains(
     return kernel(
         beta, association, power_w, pilot_power_w, noise_w, num_antennas, pilot_length, mu_mode
     )
+
+
+def _require_power(power_w, name: str) -> None:
+    """``ValueError`` naming ``name`` if a concrete power has a negative or NaN entry."""
+    if isinstance(power_w, jax.core.Tracer):
+        return  # traced: a value check would need a host round trip (see sinr_from_gains)
+    values = np.asarray(power_w)
+    if not np.all(values >= 0):  # NaN fails it too
+        bad = values[~(values >= 0)].ravel()[0]
+        raise ValueError(f"{name} has the entry {bad}: allowed watts >= 0 (0: inactive stream)")
 
 
 SINR_IMPLEMENTATIONS = ("auto", "unrolled", "vectorized")

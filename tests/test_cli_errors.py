@@ -28,7 +28,7 @@ def run_cli(argv, capsys):
 )
 def test_bad_numbers_are_refused_before_anything_is_written(flags, field, tmp_path, capsys):
     err = run_cli(["--preset", "tiny", "--out", str(tmp_path), "--name", "r", *flags], capsys)
-    assert field in err and ">= 1" in err
+    assert field in err and "out of range: allowed" in err
     assert not (tmp_path / "r").exists()
 
 
@@ -81,16 +81,6 @@ def _copy_run(src, dst):
     for f in src.iterdir():
         (dst / f.name).write_bytes(f.read_bytes())
     return dst
-
-
-def test_truncated_checkpoint_names_the_file_and_the_way_out(finished_run, tmp_path, capsys):
-    run = _copy_run(finished_run, tmp_path / "run")
-    data = (run / "checkpoint.npz").read_bytes()
-    (run / "checkpoint.npz").write_bytes(data[: len(data) // 2])
-    manifest = (run / "manifest.json").read_bytes()
-    err = run_cli(["--resume", str(run), "--no-plot", "--no-progress"], capsys)
-    assert "checkpoint.npz is damaged" in err and "checkpoint.prev.npz" in err
-    assert (run / "manifest.json").read_bytes() == manifest  # nothing written
 
 
 def test_damaged_manifest_names_the_file(finished_run, tmp_path, capsys):

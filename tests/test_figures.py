@@ -9,6 +9,7 @@ pytest.importorskip("matplotlib")
 
 from figures import figure1  # noqa: E402
 from train import io  # noqa: E402
+from train.config import preset  # noqa: E402
 
 
 def _fake_run(path, seeds, episodes, offset):
@@ -23,7 +24,8 @@ def _fake_run(path, seeds, episodes, offset):
             "stream_reward": np.repeat(team[..., None, None] / 4, 2, -1).repeat(2, -2),
         },
     )
-    manifest = {"config": {"env": {"episode_length": 10}}}
+    config = preset("tiny", env_overrides={"episode_length": 10})
+    manifest = {"config": config.to_dict(), "num_seeds": seeds, "base_seed": 0}
     (path / "manifest.json").write_text(json.dumps(manifest))
 
 

@@ -55,7 +55,9 @@ def test_figures_import_no_trainer_code():
     graph = project_imports()
     for module, targets in graph.items():
         if module.startswith("figures"):
-            assert all(t == "train.io" or t.startswith("figures") for t in targets), targets
+            # train.io reads run files, train.errors ends a command: neither is trainer code.
+            allowed = ("train.io", "train.errors")
+            assert all(t in allowed or t.startswith("figures") for t in targets), targets
 
 
 def test_nothing_points_outside_the_repository():

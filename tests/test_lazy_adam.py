@@ -288,3 +288,87 @@ def test_quick_episode_across_the_lazy_phases_is_dense_adams(start_episode):
     count = int(np.asarray(lazy[0].opt_state.count).ravel()[0])
     assert count == start_episode * 200 + 200 - 9
     assert count > LazyAdam(1e-3).dense_until
+
+
+def _gap_stream(num_steps: int):
+    """Row 0 in every batch; rows 1..40 once each, at steps spread over every phase."""
+    rng = np.random.default_rng(3)
+    touches = np.linspace(2, num_steps - 2, 40).astype(int)
+    rows = np.zeros((num_steps, BATCH), np.int32)
+    grads = np.zeros((num_steps, BATCH, WIDTH))
+    grads[:, 0] = rng.standard_normal((num_steps, WIDTH))
+    for i, step in enumerate(touches):
+        rows[step - 1, 1] = i + 1
+        grads[step - 1, 1] = rng.standard_normal(WIDTH)
+    return rows, grads, len(touches)
+
+
+def test_the_catch_up_of_a_skipped_row_is_float32_exact():
+    """A row touched once and then skipped is, at the end, float64's to a few ulps.
+
+    From a zero kernel the displacement is all there is, so float32 resolves it to
+    ~6e-8 relative. The median relative error is 7e-8 (dense float32: 9e-7, from
+    thousands of roundings); an error of 1e-6 injected into the catch-up sum
+    (``total * (1 + 1e-6)`` in ``LazyAdam._catch_up``) raises it to 9e-7 and fails.
+    """
+    rows, grads, touched = _gap_stream(24_000)
+    kernel0 = np.zeros((NUM_ROWS, WIDTH), np.float32)
+    ref = reference_float64(rows, grads, kernel0)[0][1 : touched + 1]
+    lazy = run_lazy(rows, grads, kernel0, LazyAdam(LR, B1, B2, EPS))[0][1 : touched + 1]
+    relative = np.abs(lazy - ref) / np.abs(ref)
+    assert np.median(relative) <= 3e-7, np.median(relative)
+
+
+def _dots(fn, *args):
+    jaxpr = jax.make_jaxpr(fn)(*args)
+    found = []
+
+    def walk(j):
+        for eqn in j.eqns:
+            if eqn.primitive.name == "dot_general":
+                found.append(eqn.params["precision"])
+            for value in eqn.params.values():
+                inner = getattr(value, "jaxpr", value)
+                if hasattr(inner, "eqns"):
+                    walk(inner)
+
+    walk(jaxpr.jaxpr)
+    return found
+
+
+@pytest.mark.parametrize("phase", ["steady", "middle", None])
+def test_the_row_sums_hold_no_reduced_precision_matmul(phase):
+    """A GPU runs a default-precision matmul in TF32; the optimisers' row sums have none."""
+    rows = jnp.array([3, 3, 5, 7, 3, 1, 1, 0, 9, 2], jnp.int32)
+    grads = jnp.ones((BATCH, WIDTH))
+    params = params_of(jnp.zeros((NUM_ROWS, WIDTH)))
+    lazy = LazyAdam(LR, B1, B2, EPS)
+    state = lazy.init(params)
+
+    def apply(params, state, rows, grads):
+        current = lazy.read(params, state, rows, phase_count=state.count, phase=phase)
+        head = zero_head_grads(params["params"]["input"]["kernel"])
+        return lazy.apply(params, state, rows, current, grads, head, True, state.count, phase=phase)
+
+    assert _dots(apply, params, state, rows, grads) == []
+    sparse = SparseAdam(LR, B1, B2, EPS)
+    head = zero_head_grads(params["params"]["input"]["kernel"])
+    precisions = _dots(
+        lambda p, s: sparse.apply(p, s, rows, grads, head, jnp.bool_(True)),
+        params,
+        sparse.init(params),
+    )
+    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+    assert precisions and all(p == highest for p in precisions), precisions
+
+
+def test_a_non_finite_gradient_stays_in_its_own_row():
+    from train.rows import sum_duplicate_rows
+
+    rows = jnp.array([3, 3, 5, 7, 3, 1, 1, 0, 9, 2], jnp.int32)
+    grads = jnp.ones((BATCH, WIDTH)).at[2, 0].set(jnp.inf).at[5, 1].set(jnp.nan)
+    summed = np.asarray(sum_duplicate_rows(rows, grads))
+    bad = np.isin(np.asarray(rows), [5, 1])
+    assert np.isinf(summed[2, 0]) and np.isnan(summed[5:7, 1]).all()
+    assert np.isfinite(summed[~bad]).all()
+    np.testing.assert_array_equal(summed[[0, 1, 4], 0], 3.0)  # row 3, drawn three times

@@ -127,7 +127,7 @@ def test_two_processes_write_one_run_with_the_single_process_numbers(tmp_path):
 def test_placement_errors_name_the_field_and_the_range():
     mesh = sharding.seed_mesh(1)
     assert mesh.size == 1
-    with pytest.raises(ValueError, match=r"devices=5 is out of range: allowed 'all' or 1\.\.1"):
+    with pytest.raises(ValueError, match=r"--devices 5 is out of range: allowed 'all' or 1\.\.1"):
         sharding.seed_mesh(5)
 
     class TwoDevices:
@@ -146,7 +146,7 @@ def test_cli_refuses_partial_process_flags(tmp_path, capsys):
 
     for flags, message in (
         (["--coordinator", "127.0.0.1:1"], "go together"),
-        (["--devices", "9"], "devices=9 is out of range"),
+        (["--devices", "9"], "--devices 9 is out of range"),
         (["--stop-after-chunks", "0"], "stop_after_chunks=0 is out of range"),
     ):
         with pytest.raises(SystemExit) as exit_info:

@@ -6,13 +6,16 @@ import dataclasses
 import math
 from typing import Any
 
+import numpy as np
+
 import jaxuav
-from jaxuav.config import require, require_choice
+from jaxuav.config import INT32_MAX, INT32_RANGE, require, require_choice
 
 EPS_SCHEDULES = ("exponential", "linear")
 TARGET_UPDATE_UNITS = ("episodes", "steps")
 OPTIMIZERS = ("adam", "adam_dense", "sparse_adam")
 LOSSES = ("squared", "huber")
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,7 +96,14 @@ class DQNConfig:
             object.__setattr__(self, "env", jaxuav.EnvConfig(**self.env))
         for name in ("num_episodes", "hidden_size", "buffer_size", "batch_size", "chunk_episodes"):
             v = getattr(self, name)
-            require(isinstance(v, int) and v >= 1, name, v, "an integer >= 1")
+            require(isinstance(v, int) and 1 <= v <= INT32_MAX, name, v, INT32_RANGE)
+        require(
+            self.total_steps <= INT32_MAX,
+            "num_episodes",
+            self.num_episodes,
+            f"a count with num_episodes x episode_length={self.env.episode_length} <= "
+            f"{INT32_MAX} (the global step is int32)",
+        )
         require(
             self.batch_size <= self.buffer_size,
             "batch_size",
@@ -120,7 +130,13 @@ class DQNConfig:
             self.eps_start,
             f"[eps_end={self.eps_end}, 1]",
         )
-        require(self.eps_decay >= 0, "eps_decay", self.eps_decay, ">= 0")
+        # ε is computed in float32: a decay that overflows it makes ε NaN at step 0.
+        require(
+            math.isfinite(self.eps_decay) and 0 <= self.eps_decay <= FLOAT32_MAX,
+            "eps_decay",
+            self.eps_decay,
+            f"a finite float in [0, {FLOAT32_MAX:.3g}]",
+        )
         require_choice("eps_schedule", self.eps_schedule, EPS_SCHEDULES)
         require_choice("target_update_unit", self.target_update_unit, TARGET_UPDATE_UNITS)
         require_choice("optimizer", self.optimizer, OPTIMIZERS)
@@ -156,12 +172,19 @@ class DQNConfig:
                 f"False with more drones ({self.env.num_uavs}) than lattice points "
                 f"({self.env.num_cells})",
             )
-        require(self.users_seed >= 0, "users_seed", self.users_seed, ">= 0")
         require(
-            self.num_antennas == int(self.num_antennas) and self.num_antennas > self.env.num_pilots,
+            isinstance(self.users_seed, int) and 0 <= self.users_seed < 2**32,
+            "users_seed",
+            self.users_seed,
+            "an integer in [0, 2**32 - 1]",
+        )
+        require(
+            math.isfinite(self.num_antennas)
+            and self.num_antennas == int(self.num_antennas)
+            and self.env.num_pilots < self.num_antennas <= INT32_MAX,
             "num_antennas",
             self.num_antennas,
-            f"an integer > num_pilots={self.env.num_pilots}",
+            f"an integer in ({self.env.num_pilots} = num_pilots, {INT32_MAX}]",
         )
 
     @property
@@ -180,6 +203,26 @@ class DQNConfig:
         d = dict(d)
         d["env"] = jaxuav.EnvConfig(**d["env"])
         return cls(**d)
+
+
+#: Base seeds are taken as 32 bits (x64 off): a larger one would repeat a smaller one.
+MAX_SEED = 2**32 - 1
+
+
+def check_seeds(num_seeds, base_seed=0) -> None:
+    """``ValueError`` naming ``--seeds`` or ``--seed`` unless both are in range."""
+    require(
+        isinstance(num_seeds, int) and 1 <= num_seeds <= 2**16,
+        "seeds",
+        num_seeds,
+        "an integer in [1, 65536]",
+    )
+    require(
+        isinstance(base_seed, int) and 0 <= base_seed <= MAX_SEED,
+        "seed",
+        base_seed,
+        f"an integer in [0, {MAX_SEED}]",
+    )
 
 
 def _quick() -> DQNConfig:

@@ -17,9 +17,9 @@ import jax
 import numpy as np
 
 from jaxuav.config import OBS_MODES, POWER_ACTION_SCOPES, REWARD_MODES
-from train import driver, io, sharding
-from train.config import LOSSES, OPTIMIZERS, PRESETS, TARGET_UPDATE_UNITS, preset
-from train.errors import fail
+from train import driver, io, rundir, sharding, signals
+from train.config import LOSSES, OPTIMIZERS, PRESETS, TARGET_UPDATE_UNITS, check_seeds, preset
+from train.errors import fail, file_errors_as_one_line
 from train.learner import make_env
 from train.references import reference_values
 
@@ -112,9 +112,63 @@ def _start_processes(args) -> None:
         args.devices = "all"
 
 
-def _given(**flags):
-    """The flags the user actually passed (argparse leaves the others at None)."""
-    return {k: v for k, v in flags.items() if v is not None}
+#: Flags that set a field of the environment's config: flag dest -> ``EnvConfig`` field.
+ENV_FLAGS = {
+    "uavs": "num_uavs",
+    "users": "num_users",
+    "pilots": "num_pilots",
+    "levels": "num_power_levels",
+    "lattice_spacing": "lattice_spacing_m",
+    "episode_length": "episode_length",
+    "mu_mode": "mu_mode",
+    "start": "start",
+    "obs_mode": "obs_mode",
+    "reward_mode": "reward_mode",
+    "power_action_scope": "power_action_scope",
+}
+#: Flags that set a field of the run's config: flag dest -> ``DQNConfig`` field.
+CONFIG_FLAGS = {
+    "episodes": "num_episodes",
+    "chunk_episodes": "chunk_episodes",
+    "antennas": "num_antennas",
+    **{
+        name: name
+        for name in (
+            "optimizer",
+            "learning_rate",
+            "eps_decay",
+            "hidden_size",
+            "buffer_size",
+            "batch_size",
+            "target_update_every",
+            "target_update_unit",
+            "target_tau",
+            "double_dqn",
+            "n_step",
+            "loss",
+            "huber_delta",
+            "exploring_starts",
+        )
+    },
+}
+#: Flags that only say where a new run goes (meaningless with --resume).
+NEW_RUN_FLAGS = ("preset", "out", "name", "overwrite")
+
+
+def given_flags(argv) -> set[str]:
+    """The dests of the flags written on the command line (not left at their defaults)."""
+    parser = build_parser()
+    for action in parser._actions:
+        action.default = argparse.SUPPRESS
+    return set(vars(parser.parse_args(argv)))
+
+
+def _overrides(args, table: dict) -> dict:
+    return {
+        field: getattr(args, dest)
+        for dest, field in table.items()
+        if getattr(args, dest) is not None
+    }
 
 
 def config_from_args(args):
@@ -123,38 +177,8 @@ def config_from_args(args):
         if value is not None and value < 1:
             name = "num_episodes" if flag == "episodes" else flag
             raise ValueError(f"{name}={value} is out of range: allowed an integer >= 1")
-    env_overrides = _given(
-        num_uavs=args.uavs,
-        num_users=args.users,
-        num_pilots=args.pilots,
-        num_power_levels=args.levels,
-        lattice_spacing_m=args.lattice_spacing,
-        episode_length=args.episode_length,
-        mu_mode=args.mu_mode,
-        start=args.start,
-        obs_mode=args.obs_mode,
-        reward_mode=args.reward_mode,
-        power_action_scope=args.power_action_scope,
-    )
-    overrides = _given(
-        num_episodes=args.episodes,
-        chunk_episodes=args.chunk_episodes,
-        num_antennas=args.antennas,
-        optimizer=args.optimizer,
-        learning_rate=args.learning_rate,
-        eps_decay=args.eps_decay,
-        hidden_size=args.hidden_size,
-        buffer_size=args.buffer_size,
-        batch_size=args.batch_size,
-        target_update_every=args.target_update_every,
-        target_update_unit=args.target_update_unit,
-        target_tau=args.target_tau,
-        double_dqn=args.double_dqn,
-        n_step=args.n_step,
-        loss=args.loss,
-        huber_delta=args.huber_delta,
-        exploring_starts=args.exploring_starts,
-    )
+    env_overrides = _overrides(args, ENV_FLAGS)
+    overrides = _overrides(args, CONFIG_FLAGS)
     if args.chunk_episodes is None and args.episodes is not None:
         # The preset's chunk may not divide a user-chosen episode count: use the largest
         # divisor no bigger than it, so one compiled chunk still serves the whole run.
@@ -244,8 +268,10 @@ def _default_placement(args, argv) -> list:
     if not isinstance(num_seeds, int) or num_seeds < 1:
         return []
     if args.resume is None:
-        try:
+        try:  # the checks that need no JAX backend (it must start after the workers)
+            check_seeds(args.seeds, args.seed)
             config_from_args(args)
+            rundir.check(args.out, args.name or "new-run", rundir.RUN, args.overwrite)
         except ValueError:
             return []  # main reports it, once
     os.environ.setdefault("PJRT_NPROC", "1")
@@ -304,62 +330,96 @@ def main(argv=None) -> dict:
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
     workers = _default_placement(args, argv)
+    signals.add_children(process for process, _ in workers)
     succeeded = False
     try:
-        summary = _main(args, t0)
+        with file_errors_as_one_line():
+            summary = _main(args, given_flags(argv), t0)
         succeeded = True
         return summary
     finally:
         _finish(workers, succeeded)
 
 
-def _main(args, t0) -> dict:
+def check_resume_flags(args, given: set[str], config, manifest: dict) -> None:
+    """``ValueError`` naming a flag that contradicts the saved run (``--episodes`` extends it)."""
+    for dest in NEW_RUN_FLAGS:
+        if dest in given:
+            raise ValueError(
+                f"--{dest.replace('_', '-')} has no meaning with --resume: a resumed run keeps "
+                "its directory and its saved config"
+            )
+    saved = {"seeds": ("num_seeds", manifest["num_seeds"])}
+    saved["seed"] = ("base_seed", manifest["base_seed"])
+    saved.update({d: (f, getattr(config.env, f)) for d, f in ENV_FLAGS.items()})
+    saved.update({d: (f, getattr(config, f)) for d, f in CONFIG_FLAGS.items() if d != "episodes"})
+    for dest in sorted(given & saved.keys()):
+        field, value = saved[dest]
+        if getattr(args, dest) != value:
+            raise ValueError(
+                f"--{dest.replace('_', '-')} {getattr(args, dest)} contradicts the run's saved "
+                f"{field}={value!r}: a resumed run keeps its config (only --episodes can "
+                "extend it)"
+            )
+
+
+def _checked(args, given: set[str], mesh):
+    """``(config, run_dir)`` of a new or resumed run after every check; writes nothing."""
+    stop = args.stop_after_chunks
+    if stop is not None and stop < 1:
+        raise ValueError(f"stop_after_chunks={stop} is out of range: allowed an integer >= 1")
+    if args.resume is not None:
+        config, manifest = driver.load_run(args.resume)
+        check_resume_flags(args, given, config, manifest)
+        return driver.extended(config, args.episodes), args.resume
+    check_seeds(args.seeds, args.seed)
+    config = config_from_args(args)
+    name = args.name or f"{args.preset}-s{args.seeds}-{time.strftime('%Y%m%d-%H%M%S')}"
+    run_dir = rundir.check(args.out, name, rundir.RUN, args.overwrite)
+    driver.check_run(config, args.seeds, mesh)
+    return config, run_dir
+
+
+def _saved_benchmarks(run_dir: Path):
+    """A resumed run's ``benchmarks.json``; ``None`` (recompute) if missing or damaged."""
+    path = Path(run_dir) / "benchmarks.json"
+    if not path.exists():
+        return None
+    try:
+        return io.load_json(path)
+    except io.RunFileError as err:
+        _log(f"{err}: recomputing it")
+        return None
+
+
+def _resume_line(run_dir: Path):
+    def line(done: int) -> str:
+        return f"{run_dir} is resumable from episode {done}: python -m train.dqn --resume {run_dir}"
+
+    return line
+
+
+def _main(args, given: set[str], t0) -> dict:
     _start_processes(args)
     try:
         mesh = sharding.seed_mesh(args.devices)
+        config, run_dir = _checked(args, given, mesh)
     except ValueError as err:
         fail(str(err))
-    stop = args.stop_after_chunks
-    if stop is not None and stop < 1:
-        fail(f"stop_after_chunks={stop} is out of range: allowed an integer >= 1")
-    if args.seeds < 1:
-        fail(f"seeds={args.seeds} is out of range: allowed an integer >= 1")
-    if args.resume is not None:
-        try:
-            config, _ = driver.load_run(args.resume)
-        except ValueError as err:
-            fail(str(err))
-        run_dir = args.resume
-    else:
-        try:
-            config = config_from_args(args)
-        except ValueError as err:
-            fail(str(err))
-        name = args.name or f"{args.preset}-s{args.seeds}-{time.strftime('%Y%m%d-%H%M%S')}"
-        run_dir = args.out / name
-        if run_dir.exists() and any(run_dir.iterdir()) and not args.overwrite:
-            fail(
-                f"run directory {run_dir} already exists; pass --overwrite to replace it "
-                "or --resume to continue it"
-            )
-        try:
-            driver.check_memory(config, args.seeds)
-        except ValueError as err:
-            fail(str(err))
+    if jax.process_index() == 0:
+        signals.set_message(_resume_line(run_dir))
     bench = None
     if sharding.is_writer() and not args.no_reference:
-        saved = Path(run_dir) / "benchmarks.json"
-        bench = io.load_json(saved) if args.resume is not None and saved.exists() else None
+        bench = _saved_benchmarks(run_dir) if args.resume is not None else None
         if bench is None:  # a resumed run printed its targets when it started
             bench = benchmarks(config, log=None if args.no_progress else _log)
             print_references(bench)
-    if args.resume is not None:
-        try:
-            carry, metrics = driver.resume(run_dir, not args.no_progress, stop, mesh)
-        except ValueError as err:
-            fail(str(err))
-    else:
-        try:
+    try:
+        if args.resume is not None:
+            carry, metrics = driver.resume(
+                run_dir, not args.no_progress, args.stop_after_chunks, mesh, args.episodes
+            )
+        else:
             carry, metrics = driver.run(
                 config,
                 run_dir,
@@ -367,11 +427,11 @@ def _main(args, t0) -> dict:
                 args.seed,
                 args.overwrite,
                 not args.no_progress,
-                stop,
+                args.stop_after_chunks,
                 mesh,
             )
-        except (FileExistsError, ValueError) as err:
-            fail(str(err))
+    except io.RunFileError as err:
+        fail(str(err))
     if not sharding.is_writer():
         return {"run_dir": str(run_dir), "process_id": jax.process_index()}
     if bench is not None:
@@ -410,4 +470,5 @@ def _main(args, t0) -> dict:
 
 
 if __name__ == "__main__":
+    signals.install(lambda done: "stopped before the run started: nothing was written")
     main()

@@ -9,6 +9,7 @@ result is bit-identical to an uninterrupted run (tested with SIGKILL).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import time
@@ -19,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import io, sharding
+from train import io, rundir, sharding, signals
 from train.config import DQNConfig
 from train.learner import make_chunk, seed_keys, steady_chunk
 
@@ -44,6 +45,17 @@ class Progress:
         if done >= self.total:
             self.stream.write("\n")
         self.stream.flush()
+
+
+def check_run(config: DQNConfig, num_seeds: int, mesh=None) -> None:
+    """Everything about a new run that can be checked before its directory is made.
+
+    ``ValueError`` names the field: the chunk size, the seed count over the devices and
+    the memory the training state needs.
+    """
+    _chunk_size(config)
+    sharding.check_seeds(num_seeds, mesh)
+    check_memory(config, num_seeds)
 
 
 def _chunk_size(config: DQNConfig) -> int:
@@ -192,17 +204,32 @@ def check_memory(config: DQNConfig, num_seeds: int, limit_bytes: int | None = No
     beside Adam's two moments and the target network, times seeds.
     """
     template = carry_template(config, num_seeds)
-    size = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(template))
+
+    def nbytes(tree) -> int:
+        return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))
+
+    size = nbytes(template)
     limit = physical_memory_bytes() if limit_bytes is None else limit_bytes
-    if CARRY_COPIES * size > limit:
-        raise ValueError(
-            f"the training state of {num_seeds} seed(s) is {size / 2**30:.1f} GiB "
-            f"(one-hot layer {config.env.num_states} states x hidden_size={config.hidden_size}"
-            f" per agent, with Adam's moments and the target network); a run needs about "
-            f"{CARRY_COPIES}x that and this machine has {limit / 2**30:.1f} GiB: use "
-            "obs_mode='features', a smaller hidden_size or fewer seeds"
+    if CARRY_COPIES * size <= limit:
+        return size
+    memory = nbytes(template.memory)
+    if memory > size - memory:  # the replay memory dominates: name it
+        part = (
+            f"replay memory {memory / 2**30:.1f} GiB: buffer_size={config.buffer_size} "
+            "transitions per agent"
         )
-    return size
+        advice = "a smaller buffer_size or fewer seeds"
+    else:
+        part = (
+            f"one-hot layer {config.env.num_states} states x hidden_size={config.hidden_size} "
+            "per agent, with Adam's moments and the target network"
+        )
+        advice = "obs_mode='features', a smaller hidden_size or fewer seeds"
+    raise ValueError(
+        f"the training state of {num_seeds} seed(s) is {size / 2**30:.1f} GiB ({part}); a "
+        f"run needs about {CARRY_COPIES}x that and this machine has {limit / 2**30:.1f} GiB: "
+        f"use {advice}"
+    )
 
 
 def write_manifest(run_dir: Path, config: DQNConfig, base_seed: int, num_seeds: int, **extra):
@@ -217,7 +244,36 @@ def write_manifest(run_dir: Path, config: DQNConfig, base_seed: int, num_seeds: 
     return manifest
 
 
-def _train_loop(config, run_dir, carry, done, metrics, manifest, run_seeds, progress, stop_after):
+def _joined(metrics, new: dict, done_before: int) -> dict:
+    """``metrics`` with a chunk's ``new`` ones appended along the episode axis.
+
+    ``metrics=None`` at episode ``done_before > 0`` means that the earlier episodes'
+    metrics were lost (a damaged ``metrics.npz`` moved away): they are kept as NaN.
+    """
+    if metrics is None and done_before > 0:
+        metrics = {
+            k: np.full(v.shape[:1] + (done_before,) + v.shape[2:], np.nan, v.dtype)
+            for k, v in new.items()
+        }
+    if metrics is None:
+        return new
+    return {k: np.concatenate([metrics[k], new[k]], axis=1) for k in new}
+
+
+def _write_chunk(run_dir: Path, metrics, checkpoint, manifest, rotate: bool) -> None:
+    """The files of one finished chunk, each atomically, the manifest last."""
+    io.atomic_write_npz(run_dir / "metrics.npz", metrics)
+    latest = run_dir / "checkpoint.npz"
+    with signals.deferred():  # a signal between these two leaves both checkpoints
+        if rotate and latest.exists():  # one damaged write never loses the run
+            os.replace(latest, run_dir / "checkpoint.prev.npz")
+        io.atomic_write_npz(latest, checkpoint)
+    io.atomic_write_json(run_dir / "manifest.json", manifest)
+
+
+def _train_loop(
+    config, run_dir, carry, done, metrics, manifest, run_seeds, progress, stop_after, rotate=True
+):
     chunk = _chunk_size(config)
     writer = sharding.is_writer()
     chunks_run = 0
@@ -226,22 +282,15 @@ def _train_loop(config, run_dir, carry, done, metrics, manifest, run_seeds, prog
             break
         carry, new = run_seeds(carry, np.int32(done))
         new = sharding.to_host(new)
-        metrics = (
-            new
-            if metrics is None
-            else {k: np.concatenate([metrics[k], new[k]], axis=1) for k in new}
-        )
+        metrics = _joined(metrics, new, done)
         done += chunk
         chunks_run += 1
         checkpoint = io.tree_to_arrays(sharding.to_host(carry))
         if writer:
-            io.atomic_write_npz(run_dir / "metrics.npz", metrics)
-            latest = run_dir / "checkpoint.npz"
-            if latest.exists():  # one damaged write never loses the run
-                os.replace(latest, run_dir / "checkpoint.prev.npz")
-            io.atomic_write_npz(latest, checkpoint)
             manifest["episodes_done"] = done
-            io.atomic_write_json(run_dir / "manifest.json", manifest)
+            _write_chunk(run_dir, metrics, checkpoint, manifest, rotate)
+            signals.progress(done)
+        rotate = True
         if progress is not None:
             progress.update(done, float(np.mean(new["episode_reward"][:, -chunk:, 0])))
     if done >= config.num_episodes:
@@ -267,14 +316,13 @@ def run(
 
     ``mesh`` shards the seeds over devices (and processes); only process 0 writes.
     """
-    sharding.check_seeds(num_seeds, mesh)
-    check_memory(config, num_seeds)
+    check_run(config, num_seeds, mesh)
     run_dir = Path(run_dir)
     placement = _placement(mesh)
     per_call = default_seeds_per_call()
     writer = sharding.is_writer()
     if writer:
-        io.create_run_dir(run_dir, overwrite)
+        rundir.create(run_dir.parent, run_dir.name, rundir.RUN, overwrite)
         manifest = write_manifest(
             run_dir,
             config,
@@ -302,43 +350,124 @@ def _placement(mesh) -> dict:
 
 def load_run(run_dir: Path) -> tuple[DQNConfig, dict]:
     """A run's config and manifest; :class:`train.io.RunFileError` if it is not a run."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise io.RunFileError(f"run directory {run_dir} does not exist")
-    manifest = io.load_json(run_dir / "manifest.json")
+    manifest = io.load_manifest(run_dir)
+    path = Path(run_dir) / "manifest.json"
     try:
         return DQNConfig.from_dict(manifest["config"]), manifest
-    except (KeyError, TypeError) as err:
+    except (KeyError, TypeError, ValueError) as err:
+        raise io.RunFileError(f"{path} does not hold a valid jaxuav run config ({err})") from None
+
+
+def extended(config: DQNConfig, num_episodes: int | None) -> DQNConfig:
+    """``config`` run on to ``num_episodes`` (``None``: as saved); ``ValueError`` if it cannot be.
+
+    ε depends only on the global step and every other piece of the training state is in
+    the carry, so a run extended to N episodes equals a run of N episodes from the
+    start, with its chunk kept (tested).
+    """
+    if num_episodes is None or num_episodes == config.num_episodes:
+        return config
+    chunk = min(config.chunk_episodes, config.num_episodes)
+    if num_episodes < config.num_episodes or num_episodes % chunk:
+        raise ValueError(
+            f"--episodes {num_episodes} cannot extend this run of {config.num_episodes} "
+            f"episodes: allowed a larger multiple of its chunk of {chunk} episodes"
+        )
+    return dataclasses.replace(config, num_episodes=num_episodes, chunk_episodes=chunk)
+
+
+def _load_checkpoint(run_dir: Path, config: DQNConfig, num_seeds: int):
+    """``(host carry, episodes done, whether checkpoint.npz is good)``, or ``None`` if none.
+
+    A damaged or missing ``checkpoint.npz`` falls back to ``checkpoint.prev.npz`` (one
+    chunk earlier), with a line on stderr; ``RunFileError`` if neither loads.
+    """
+    template = carry_template(config, num_seeds)
+    latest, prev = run_dir / "checkpoint.npz", run_dir / "checkpoint.prev.npz"
+    errors = []
+    for path in (latest, prev):
+        if not path.exists():
+            continue
+        try:
+            carry = io.arrays_to_tree(template, io.load_npz(path), str(path))
+        except io.RunFileError as err:
+            errors.append(str(err))
+            continue
+        if path == prev:
+            print(
+                f"{errors[0] if errors else f'{latest} is missing'}: resuming from {prev}",
+                file=sys.stderr,
+            )
+        return carry, int(np.asarray(carry.episode)[0]), path == latest
+    if errors:
+        both = " and ".join(p.name for p in (latest, prev) if p.exists())
         raise io.RunFileError(
-            f"{run_dir / 'manifest.json'} does not hold a jaxuav run config ({err})"
+            f"{'; '.join(errors)}: the training state in {run_dir} is lost ({both} "
+            "damaged); metrics.npz is intact. Train the same config into another --name"
+        )
+    return None
+
+
+def _load_metrics(run_dir: Path, done: int):
+    """The metrics of the first ``done`` episodes; ``None`` if they were moved away."""
+    path = run_dir / "metrics.npz"
+    if not path.exists():
+        print(f"{path} is missing: episodes 0..{done - 1} keep NaN metrics", file=sys.stderr)
+        return None
+    try:
+        metrics = io.load_npz(path)
+    except io.RunFileError as err:
+        raise io.RunFileError(
+            f"{err}: the per-episode metrics of episodes 0..{done - 1} are lost (the "
+            f"checkpoint holds the training state, not them). To resume without them, "
+            f"move {path.name} out of the run directory"
         ) from None
+    # metrics.npz is written before checkpoint.npz, so it may hold one chunk more.
+    return {k: v[:, :done] for k, v in metrics.items()}
 
 
-def resume(run_dir: Path, progress: bool = True, stop_after_chunks: int | None = None, mesh=None):
+def resume(
+    run_dir: Path,
+    progress: bool = True,
+    stop_after_chunks: int | None = None,
+    mesh=None,
+    num_episodes: int | None = None,
+):
     """Continue a run from its last checkpoint; returns ``(carry, metrics)``.
 
     Every process reads the run directory, so across hosts it must be on a shared
     filesystem. ``mesh`` may differ from the one the run started with.
+    ``num_episodes`` extends the run (:func:`extended`).
     """
     run_dir = Path(run_dir)
     config, manifest = load_run(run_dir)
+    config = extended(config, num_episodes)
+    if num_episodes is not None and num_episodes != manifest["config"]["num_episodes"]:
+        manifest["config"] = config.to_dict()
+        manifest.pop("finished", None)
     sharding.check_seeds(manifest["num_seeds"], mesh)
     # Runs written before the manifest kept it computed all of a device's seeds per call.
     init_seeds, run_seeds = compiled_chunk(config, mesh, manifest.get("seeds_per_call"))
-    checkpoint = run_dir / "checkpoint.npz"
-    if checkpoint.exists():
-        template = carry_template(config, manifest["num_seeds"])
-        host_carry = io.arrays_to_tree(template, io.load_npz(checkpoint), str(checkpoint))
-        done = int(np.asarray(host_carry.episode)[0])
+    loaded = _load_checkpoint(run_dir, config, manifest["num_seeds"])
+    if loaded is not None:
+        host_carry, done, latest_is_good = loaded
+        metrics = _load_metrics(run_dir, done)
         carry = sharding.place(host_carry, mesh)
-        # metrics.npz is written before checkpoint.npz, so it may hold one chunk more.
-        metrics = {k: v[:, :done] for k, v in io.load_npz(run_dir / "metrics.npz").items()}
     else:  # killed before the first chunk finished: start over
         carry = init_seeds(seed_keys(manifest["base_seed"], manifest["num_seeds"]))
-        metrics, done = None, 0
+        metrics, done, latest_is_good = None, 0, True
     manifest["placement"] = _placement(mesh)
     writer = sharding.is_writer()
     bar = Progress(config.num_episodes, done) if progress and writer else None
     return _train_loop(
-        config, run_dir, carry, done, metrics, manifest, run_seeds, bar, stop_after_chunks
+        config,
+        run_dir,
+        carry,
+        done,
+        metrics,
+        manifest,
+        run_seeds,
+        bar,
+        stop_after_chunks,
+        rotate=latest_is_good,
     )

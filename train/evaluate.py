@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import flax.serialization
@@ -17,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from train import driver, io
-from train.errors import fail
+from train.errors import fail, file_errors_as_one_line
 from train.learner import epsilon as dqn_epsilon
 from train.learner import epsilon_greedy, make_env, make_network
 
@@ -49,17 +50,41 @@ def rollout(config, env, env_params, params, key, num_episodes: int = 1, epsilon
 
 
 def load_params(run_dir: Path):
+    """``(config, manifest, params)`` of a run: its final parameters, else its checkpoint's.
+
+    :class:`train.io.RunFileError` names the file that is missing or damaged.
+    """
+    run_dir = Path(run_dir)
     config, manifest = driver.load_run(run_dir)
     template = driver.carry_template(config, manifest["num_seeds"])
-    if (run_dir / "params.msgpack").exists():
+    final, checkpoint = run_dir / "params.msgpack", run_dir / "checkpoint.npz"
+    if final.exists():
         params_template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), template.params)
-        params = flax.serialization.from_bytes(
-            params_template, (run_dir / "params.msgpack").read_bytes()
-        )
-    else:
-        checkpoint = run_dir / "checkpoint.npz"
+        try:
+            params = flax.serialization.from_bytes(params_template, final.read_bytes())
+        except (ValueError, TypeError, KeyError) as err:
+            raise io.RunFileError(f"{final} is damaged ({type(err).__name__}: {err})") from None
+    elif checkpoint.exists():
         params = io.arrays_to_tree(template, io.load_npz(checkpoint), str(checkpoint)).params
+    else:
+        raise io.RunFileError(
+            f"{run_dir} has neither params.msgpack nor checkpoint.npz: no trained network yet"
+        )
     return config, manifest, params
+
+
+def _benchmarks(run_dir: Path, config) -> dict | None:
+    """The run's ``benchmarks.json``; recomputed (not written) if it is damaged."""
+    path = run_dir / "benchmarks.json"
+    if not path.exists():
+        return None
+    try:
+        return io.load_json(path)
+    except io.RunFileError as err:
+        from train.dqn import benchmarks
+
+        print(f"{err}: recomputing it", file=sys.stderr)
+        return benchmarks(config)
 
 
 def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict:
@@ -83,9 +108,8 @@ def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict
     if epsilon == 0.0:
         # The state a greedy policy settles in, against benchmarks.json's values.
         out["greedy_final_reward_per_step_per_seed"] = out["final_reward_per_step_per_seed"]
-        bench_path = run_dir / "benchmarks.json"
-        if bench_path.exists():
-            bench = io.load_json(bench_path)
+        bench = _benchmarks(run_dir, config)
+        if bench is not None:
             for name in ("exact_lattice_per_step", "best_known_feasible_per_step"):
                 if bench.get(name):
                     out[f"greedy_final_fraction_of_{name.removesuffix('_per_step')}"] = (
@@ -110,14 +134,23 @@ def main(argv=None) -> dict:
         help="use the run's own ε schedule at this episode (e.g. 50000 for a projection)",
     )
     args = p.parse_args(argv)
-    epsilon = args.epsilon
-    if args.epsilon_at_episode is not None:
-        config, _ = driver.load_run(args.run_dir)
-        step = args.epsilon_at_episode * config.steps_per_episode
-        epsilon = float(dqn_epsilon(config, jnp.asarray(step, jnp.float32)))
-    if not 0.0 <= epsilon <= 1.0:
-        fail(f"epsilon={epsilon} is out of range: allowed [0, 1]")
-    result = evaluate(args.run_dir, args.episodes, epsilon)
+    if not 1 <= args.episodes <= 10_000:
+        fail(f"--episodes {args.episodes} is out of range: allowed an integer in [1, 10000]")
+    try:
+        load_params(args.run_dir)  # every run file is checked before the rollout compiles
+        epsilon = args.epsilon
+        if args.epsilon_at_episode is not None:
+            if args.epsilon_at_episode < 0:
+                raise ValueError(f"--epsilon-at-episode {args.epsilon_at_episode}: allowed >= 0")
+            config, _ = driver.load_run(args.run_dir)
+            step = args.epsilon_at_episode * config.steps_per_episode
+            epsilon = float(dqn_epsilon(config, jnp.asarray(step, jnp.float32)))
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f"epsilon={epsilon} is out of range: allowed [0, 1]")
+    except ValueError as err:
+        fail(str(err))
+    with file_errors_as_one_line():
+        result = evaluate(args.run_dir, args.episodes, epsilon)
     print(json.dumps(result))
     return result
 

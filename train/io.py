@@ -90,11 +90,7 @@ def load_npz(path: Path) -> dict[str, np.ndarray]:
         with np.load(path) as f:
             return {k: f[k] for k in f.files}
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as err:
-        raise RunFileError(
-            f"{path} is damaged ({type(err).__name__}: {err}); restart the run with "
-            "--overwrite, or resume from the previous checkpoint: "
-            f"cp {path.parent / 'checkpoint.prev.npz'} {path.parent / 'checkpoint.npz'}"
-        ) from None
+        raise RunFileError(f"{path} is damaged ({type(err).__name__}: {err})") from None
 
 
 def load_json(path: Path) -> dict:
@@ -104,26 +100,40 @@ def load_json(path: Path) -> dict:
     try:
         return json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise RunFileError(f"{path} is damaged ({type(err).__name__}: {err})") from None
+
+
+def load_manifest(run_dir: Path) -> dict:
+    """A run's ``manifest.json``, checked for the fields every run has.
+
+    :class:`RunFileError` says whether the directory, the file or a field is wrong.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.exists():
+        raise RunFileError(f"run directory {run_dir} does not exist")
+    if not run_dir.is_dir():
+        raise RunFileError(f"{run_dir} is a file, not a run directory")
+    path = run_dir / "manifest.json"
+    try:
+        manifest = load_json(path)
+    except RunFileError as err:
+        if not path.exists():
+            raise
         raise RunFileError(
-            f"{path} is damaged ({type(err).__name__}: {err}); restart the run into a new "
-            "directory (its config is in the damaged file)"
+            f"{err}: it holds the run's config, so the run cannot be resumed; its other "
+            "files are intact (train the same config into another --name to start over)"
         ) from None
-
-
-def create_run_dir(path: Path, overwrite: bool) -> Path:
-    """Create ``path``; refuse an existing non-empty directory unless ``overwrite``."""
-    path = Path(path)
-    if path.exists() and any(path.iterdir()):
-        if not overwrite:
-            raise FileExistsError(
-                f"run directory {path} already exists; pass --overwrite to replace it "
-                "or --resume to continue it"
+    if not isinstance(manifest, dict):
+        raise RunFileError(f"{path} does not hold a jaxuav run (not a JSON object)")
+    for key, kind in (("num_seeds", int), ("base_seed", int), ("config", dict)):
+        value = manifest.get(key)
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise RunFileError(
+                f"{path} field {key}={value!r} is not a jaxuav run's: allowed a {kind.__name__}"
             )
-        for child in path.iterdir():
-            if child.is_file():
-                child.unlink()
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    if manifest["num_seeds"] < 1:
+        raise RunFileError(f"{path} field num_seeds={manifest['num_seeds']}: allowed >= 1")
+    return manifest
 
 
 def git_revision() -> str | None:

@@ -54,6 +54,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from train.rows import sum_duplicate_rows
+
 #: Relative size of the dropped tail of skipped-step terms, ``(β1/√β2)^J``.
 TAIL_TOLERANCE = 1e-10
 #: Largest relative error of the two-node quadrature accepted when the optimiser is built.
@@ -263,8 +265,7 @@ class LazyAdam:
             return _gated(enabled, (new_kernel, moments.mu, moments.nu, last), stored)
 
         def sparse(_):
-            same = (rows[:, None] == rows[None, :]).astype(row_grads.dtype)
-            summed = same @ row_grads  # a row drawn twice gets its summed gradient, both times
+            summed = sum_duplicate_rows(rows, row_grads)
             new_rows = (*self._row_step(current, summed, count), jnp.full_like(rows, count))
             if enabled is not True:
                 # A disabled step keeps what was stored, not the caught-up values.

@@ -81,10 +81,10 @@ def seed_mesh(devices: str | int | None) -> Mesh | None:
     if devices == "all":
         chosen = available
     else:
-        count = int(devices)
+        count = int(devices) if str(devices).isdigit() else 0
         if not 1 <= count <= len(available):
             raise ValueError(
-                f"devices={devices} is out of range: allowed 'all' or 1..{len(available)} "
+                f"--devices {devices} is out of range: allowed 'all' or 1..{len(available)} "
                 f"(the devices this run sees)"
             )
         chosen = available[:count]

@@ -68,7 +68,9 @@ class SparseAdam(NamedTuple):
         kernel = params["params"]["input"]["kernel"]
         mu_k, nu_k = state.mu["params"]["input"]["kernel"], state.nu["params"]["input"]["kernel"]
         same = (rows[:, None] == rows[None, :]).astype(row_grads.dtype)
-        summed = same @ row_grads  # a row drawn twice gets its summed gradient, both times
+        # A row drawn twice gets its summed gradient, both times. The precision is pinned so
+        # that a GPU does not round the gradients to TF32 (the CPU ignores it: same bits).
+        summed = jnp.matmul(same, row_grads, precision=jax.lax.Precision.HIGHEST)
         old_rows = (kernel[rows], mu_k[rows], nu_k[rows])
         new_rows = gated(adam(*old_rows[:1], summed, *old_rows[1:]), old_rows)
         kernel, mu_k, nu_k = (

@@ -44,9 +44,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from train import io
-from train.config import DQNConfig, preset
-from train.errors import fail
+from train import io, rundir, signals
+from train.config import DQNConfig, check_seeds, preset
+from train.errors import fail, file_errors_as_one_line
 from train.evaluate import EVALUATION_SEED, rollout
 from train.learner import make_env, make_train, seed_keys
 from train.references import reference_values
@@ -278,6 +278,7 @@ def measure_all(runs: list[Run], args, out_dir: Path) -> list[tuple[list[dict], 
         subprocess.Popen(_worker_command(args, k, partials[k]), env=env)
         for k in range(args.workers)
     ]
+    signals.add_children(procs)  # a stopped study stops its workers
     if any(proc.wait() != 0 for proc in procs):
         raise RuntimeError("a study worker failed (its error is printed above)")
     results: list = [None] * len(runs)
@@ -297,16 +298,17 @@ def run_worker(args) -> None:
 
 def run_study(args) -> dict:
     runs = plan(args)
-    out_dir = io.create_run_dir(args.out / args.name, args.overwrite)
-    results = measure_all(runs, args, out_dir)
-    rows = [row for run_rows, _ in results for row in run_rows]
-    records = [record for _, record in results]
-    write_csv(out_dir / "study.csv", rows)
+    out_dir = rundir.create(args.out, args.name, rundir.STUDY, args.overwrite)
     study = {
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "environment": io.environment_manifest(),
-        "runs": records,
+        "runs": [],
     }
+    io.atomic_write_json(out_dir / "study.json", study)  # marks the directory as a study's
+    results = measure_all(runs, args, out_dir)
+    rows = [row for run_rows, _ in results for row in run_rows]
+    study["runs"] = [record for _, record in results]
+    write_csv(out_dir / "study.csv", rows)
     io.atomic_write_json(out_dir / "study.json", study)
     if not args.no_plot:
         try:
@@ -355,8 +357,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> dict:
     args = build_parser().parse_args(argv)
-    if args.seeds < 1:
-        fail(f"seeds={args.seeds} is out of range: allowed an integer >= 1")
+    try:
+        check_seeds(args.seeds, args.seed)
+    except ValueError as err:
+        fail(str(err))
     if args.workers < 1:
         fail(f"workers={args.workers} is out of range: allowed an integer >= 1")
     if args.worker_index is not None:
@@ -367,10 +371,13 @@ def main(argv=None) -> dict:
             fail(f"{name}={value} is out of range: allowed an integer >= 1")
     try:
         plan(args)  # every configuration is validated before any work
-        return run_study(args)
-    except (ValueError, FileExistsError) as err:
+        rundir.check(args.out, args.name, rundir.STUDY, args.overwrite)
+    except ValueError as err:
         fail(f"{err}")
+    with file_errors_as_one_line():
+        return run_study(args)
 
 
 if __name__ == "__main__":
+    signals.install(lambda done: "the study stopped; run it again with --overwrite")
     main()

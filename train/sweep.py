@@ -36,9 +36,9 @@ import jax
 import numpy as np
 
 import jaxuav
-from train import io
-from train.config import OPTIMIZERS, PRESETS, preset
-from train.errors import fail
+from train import io, rundir, signals
+from train.config import OPTIMIZERS, PRESETS, check_seeds, preset
+from train.errors import fail, file_errors_as_one_line
 from train.evaluate import EVALUATION_SEED, rollout
 from train.learner import make_chunk, seed_keys
 from train.references import reference_values
@@ -161,7 +161,7 @@ def bounds_and_heuristics(point: Point, key: jax.Array) -> dict:
 
 def run_sweep(args) -> list[dict]:
     points = build_points(args)
-    out_dir = io.create_run_dir(args.out / args.name, args.overwrite)
+    out_dir = rundir.create(args.out, args.name, rundir.SWEEP, args.overwrite)
     io.atomic_write_json(
         out_dir / "sweep.json",
         {
@@ -246,14 +246,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> list[dict]:
     args = build_parser().parse_args(argv)
     args.name = args.name or args.axis
-    if args.seeds < 1:
-        fail(f"seeds={args.seeds} is out of range: allowed an integer >= 1")
     try:
+        check_seeds(args.seeds, args.seed)
         build_points(args)  # every configuration is validated before any work
-        return run_sweep(args)
-    except (ValueError, FileExistsError) as err:
+        rundir.check(args.out, args.name, rundir.SWEEP, args.overwrite)
+    except ValueError as err:
         fail(f"{err}")
+    with file_errors_as_one_line():
+        return run_sweep(args)
 
 
 if __name__ == "__main__":
+    signals.install(lambda done: "the sweep stopped; run it again with --overwrite")
     main()

@@ -41,7 +41,7 @@ from jaxmarl.environments.multi_agent_env import MultiAgentEnv
 from jaxmarl.environments.spaces import Box, Discrete
 
 from jaxuav.config import EnvConfig, EnvParams, default_params
-from jaxuav.env import EnvState, observation_size, observe, reset_env
+from jaxuav.env import EnvState, as_action_index, observation_size, observe, reset_env
 from jaxuav.env import step_env as core_step_env
 
 
@@ -111,7 +111,14 @@ class JaxMARLEnv(MultiAgentEnv):
         return self._as_dict(self._per_agent_obs(observe(state, self.cfg)))
 
     def step_env(self, key: jax.Array, state: EnvState, actions: dict):
-        action = jnp.stack([jnp.asarray(actions[agent]) for agent in self.agents])
+        missing = [agent for agent in self.agents if agent not in actions]
+        if missing:
+            raise KeyError(
+                f"actions has no entry for agent {missing[0]!r}: expected one action for "
+                f"each of {self.agents}"
+            )
+        # Each agent's action is checked on its own: no dtype or wrap-around slips through.
+        action = jnp.stack([as_action_index(actions[agent], self.cfg) for agent in self.agents])
         obs, state, reward, terminated, info = core_step_env(
             key, state, action, self.params, self.cfg
         )

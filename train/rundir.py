@@ -1,0 +1,170 @@
+"""Output directories: ``OUT/NAME`` checked before anything is written, replaced only if jaxuav's.
+
+``train.dqn``, ``train.sweep`` and ``train.study`` each write one directory
+``OUT/NAME``. :func:`check` validates it before any work and writes nothing:
+
+* ``NAME`` is a plain directory name: no path separator, not ``.`` or ``..``, no
+  longer than the filesystem allows;
+* ``OUT`` is a directory, or can be created, and the user may write in it;
+* an existing, non-empty ``OUT/NAME`` is replaced only with ``overwrite``, only if it is
+  an output of the same command (its marker file parses and holds that command's keys)
+  and only if every file in it is one that command writes. Anything else is refused
+  by name, so that nothing a user saved there is deleted.
+
+:func:`create` then replaces by rename-then-delete: the old directory is renamed to a
+hidden sibling, the new one is created, and only then are the old one's own files
+deleted. A failure before the rename leaves the old output whole; after it, the new
+output is in place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+import secrets
+from pathlib import Path
+
+from train import signals
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputKind:
+    """What one command writes: its marker file, the keys that mark it, all its files."""
+
+    command: str
+    marker: str
+    marker_keys: tuple[str, ...]
+    files: tuple[str, ...]
+    hidden: str = r"\..+\.[A-Za-z0-9_]+\.tmp"  # a write interrupted before its rename
+
+    def owns(self, name: str) -> bool:
+        return name in self.files or re.fullmatch(self.hidden, name) is not None
+
+
+RUN = OutputKind(
+    "train.dqn",
+    "manifest.json",
+    ("config", "num_seeds"),
+    (
+        "manifest.json",
+        "metrics.npz",
+        "checkpoint.npz",
+        "checkpoint.prev.npz",
+        "params.msgpack",
+        "benchmarks.json",
+        "figure1.png",
+    ),
+)
+SWEEP = OutputKind(
+    "train.sweep",
+    "sweep.json",
+    ("args", "configs"),
+    ("sweep.json", "sweep.csv", "results.json", "sweep.png"),
+)
+STUDY = OutputKind(
+    "train.study",
+    "study.json",
+    ("args", "runs"),
+    ("study.json", "study.csv", "study.png"),
+    hidden=r"\..+\.[A-Za-z0-9_]+\.tmp|\.worker-\d+\.json",
+)
+
+
+def name_max(directory: Path) -> int:
+    """The longest file name the filesystem of ``directory`` (or its nearest parent) takes."""
+    existing = _nearest_existing(directory)
+    try:
+        return os.pathconf(existing, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        return 255
+
+
+def _nearest_existing(path: Path) -> Path:
+    path = Path(os.path.abspath(path))
+    while not path.exists():
+        path = path.parent
+    return path
+
+
+def check_name(name: str, out: Path) -> None:
+    """``ValueError`` unless ``name`` is a plain directory name inside ``out``."""
+    limit = name_max(out)
+    separators = {os.sep, os.altsep or os.sep, "\0"}
+    if name in ("", ".", "..") or any(s in name for s in separators):
+        raise ValueError(
+            f"--name {name!r} is not allowed: a plain directory name inside --out "
+            "(no path separator, not '.' or '..')"
+        )
+    if len(os.fsencode(name)) > limit:
+        raise ValueError(
+            f"--name is {len(os.fsencode(name))} bytes long: allowed at most {limit} "
+            "(the filesystem's limit)"
+        )
+
+
+def check_out(out: Path) -> None:
+    """``ValueError`` unless ``out`` is (or can be created as) a directory the user may write."""
+    out = Path(out)
+    existing = _nearest_existing(out)
+    if not existing.is_dir():
+        raise ValueError(f"--out {out}: {existing} is a file: allowed a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: {existing} is not writable")
+
+
+def is_output(path: Path, kind: OutputKind) -> bool:
+    """Whether ``path`` holds ``kind``'s marker file with its keys."""
+    try:
+        marker = json.loads((Path(path) / kind.marker).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(marker, dict) and all(k in marker for k in kind.marker_keys)
+
+
+def check(out: Path, name: str, kind: OutputKind, overwrite: bool) -> Path:
+    """``OUT/NAME`` after every check of the module docstring; writes nothing."""
+    check_out(out)
+    check_name(name, out)
+    path = Path(out) / name
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{path} is a file: --name must name a directory")
+    if not path.exists() or not any(path.iterdir()):
+        return path
+    if not overwrite:
+        raise ValueError(
+            f"{path} already exists; pass --overwrite to replace it"
+            + (" or --resume to continue it" if kind is RUN else "")
+        )
+    if not is_output(path, kind):
+        raise ValueError(
+            f"--overwrite replaces only an output of {kind.command}, and {path} is not one "
+            f"(no {kind.marker} of {kind.command}): nothing was deleted"
+        )
+    foreign = sorted(
+        child.name for child in path.iterdir() if child.is_dir() or not kind.owns(child.name)
+    )
+    if foreign:
+        raise ValueError(
+            f"--overwrite replaces only what {kind.command} wrote, and {path} also holds "
+            f"{foreign[0]!r}{' and more' if len(foreign) > 1 else ''}: move it away first "
+            "(nothing was deleted)"
+        )
+    return path
+
+
+def create(out: Path, name: str, kind: OutputKind, overwrite: bool) -> Path:
+    """Check ``OUT/NAME`` (:func:`check`) and create it, replacing an old output of ``kind``."""
+    path = check(out, name, kind, overwrite)
+    if path.exists() and any(path.iterdir()):
+        old = path.with_name(f".jaxuav-replaced-{secrets.token_hex(4)}")
+        with signals.deferred():  # never stopped with the old output renamed and no new one
+            os.rename(path, old)
+            path.mkdir()
+        for child in old.iterdir():
+            if kind.owns(child.name):
+                child.unlink()
+        old.rmdir()
+    path.mkdir(parents=True, exist_ok=True)
+    return path
