@@ -5,6 +5,7 @@ code, a one-line message naming the culprit, no traceback, and that every file t
 existed before is byte-identical afterwards. One tiny trained run is shared.
 """
 
+import os
 import shutil
 from pathlib import Path
 
@@ -134,6 +135,17 @@ def test_out_must_be_a_writable_directory(tmp_path, capsys):
     )
 
 
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write into a read-only directory")
+def test_out_read_only_is_refused(tmp_path, capsys):
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o555)
+    try:
+        refused(dqn.main, [*TINY_RUN, "--out", str(out), "--name", "r"], capsys, "not writable")
+    finally:
+        out.chmod(0o755)
+
+
 @pytest.mark.parametrize(
     "flags, culprit",
     [
@@ -174,6 +186,13 @@ def test_sweep_and_study_keep_the_same_rules(thesis, capsys):
         ["--axis", "antennas", "--values", "inf", "--preset", "tiny", "--out", str(thesis)],
         capsys,
         "num_antennas=inf",
+        root=thesis.parent,
+    )
+    refused(
+        sweep.main,
+        [*argv[:-5], "--out", str(thesis / "chapter1.tex")],
+        capsys,
+        "is a file",
         root=thesis.parent,
     )
     argv = ["--parts", "collapse", "--seeds", "1", "--episodes", "2", *out]
