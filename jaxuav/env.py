@@ -213,14 +213,7 @@ def _stream_mask(user: jax.Array, pilot: jax.Array, cfg: EnvConfig) -> jax.Array
 
 
 def _gains(xy_m: jax.Array, params: EnvParams, cfg: EnvConfig) -> jax.Array:
-    return physics.large_scale_gain(
-        xy_m,
-        params.user_xy_m,
-        params.height_m,
-        params.path_loss_exponent,
-        params.gain_constant,
-        cfg.beta_convention,
-    )
+    return physics.gains(xy_m, params.user_xy_m, params, cfg.beta_convention)
 
 
 def network_reward(state: EnvState, params: EnvParams, cfg: EnvConfig) -> dict[str, jax.Array]:

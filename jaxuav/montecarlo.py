@@ -34,19 +34,19 @@ def genie_spectral_efficiency(
     params: EnvParams,
     num_draws: int = 2000,
     zf: str = "own",
+    beta_convention: str = "power",
 ) -> jax.Array:
     """Mean instantaneous SE ``[G, W]`` over ``num_draws`` Rayleigh draws (0 where off).
 
-    Pilot power equals data power (docs/model.md A8). ``params.num_antennas`` must be a
+    Pilot power equals data power (docs/model.md A8); ``beta_convention`` is
+    :class:`jaxuav.EnvConfig`'s. ``params.num_antennas`` must be a
     concrete number (it sets the array size).
     """
     if zf not in ("own", "all"):
         raise ValueError(f"zf={zf!r} is out of range: allowed 'own' or 'all'")
     num_antennas = int(params.num_antennas)
     tau = float(params.pilot_length)
-    beta = physics.large_scale_gain(
-        uav_xy_m, user_xy_m, params.height_m, params.path_loss_exponent, params.gain_constant
-    )
+    beta = physics.gains(uav_xy_m, user_xy_m, params, beta_convention)
     association = physics.associate(beta)
     num_users, num_uavs = beta.shape
     num_pilots = power_w.shape[1]

@@ -191,37 +191,57 @@ def relaxed_optimum(
     """
     users = np.asarray(params.user_xy_m, np.float64)
     height = float(params.height_m)
-    if method == "subsets":
-        values, subset_xy = subset_single_drone_values(users, height, cfg.area_m)
-        value, groups = best_partition(values, cfg.num_users, cfg.num_uavs)
-        assignment = [0] * cfg.num_users
-        positions = {}
-        for a, group in enumerate(groups):
-            positions[a] = subset_xy[group]
-            for g in range(cfg.num_users):
-                if group >> g & 1:
-                    assignment[g] = a
-        assignment = tuple(assignment)
-    elif method == "enumerate":
-        best = None
-        for assignment in itertools.product(range(cfg.num_uavs), repeat=cfg.num_users):
-            value, positions = 0.0, {}
-            for a in set(assignment):
-                members = users[[g for g in range(cfg.num_users) if assignment[g] == a]]
-                positions[a], v = best_single_drone_position(
-                    members, height, cfg.area_m, grid_step_m
-                )
-                value += v
-            if best is None or value < best[0] - 1e-12:
-                best = (value, assignment, positions)
-        value, assignment, positions = best
-    else:
+    solvers = {"subsets": _relaxed_by_subsets, "enumerate": _relaxed_by_enumeration}
+    if method not in solvers:
         raise ValueError(f"method={method!r} is not known: allowed 'subsets', 'enumerate'")
+    value, assignment, positions = solvers[method](users, height, cfg, grid_step_m)
     used = sorted(positions)
     # A drone with no users shares the position of the last used one: eq. (4) then sees
     # the same geometry whichever of the two co-located drones decodes.
     xy = np.stack([positions.get(a, positions[used[-1]]) for a in range(cfg.num_uavs)])
+    alone, full = _relaxed_values(params, cfg, xy, assignment)
+    return {
+        "uav_xy_m": xy,
+        "assignment": np.asarray(assignment),
+        "log2_distance_sum": value,
+        "interference_free_se": np.asarray(alone),
+        "interference_free_per_step": float(sum(alone)),
+        "full_eq4_per_step": full,
+        "per_episode": cfg.episode_length * float(sum(alone)),
+    }
 
+
+def _relaxed_by_subsets(users, height, cfg: EnvConfig, grid_step_m):
+    """Each user subset solved once, the best split by a DP over subsets."""
+    values, subset_xy = subset_single_drone_values(users, height, cfg.area_m)
+    value, groups = best_partition(values, cfg.num_users, cfg.num_uavs)
+    assignment = [0] * cfg.num_users
+    positions = {}
+    for a, group in enumerate(groups):
+        positions[a] = subset_xy[group]
+        for g in range(cfg.num_users):
+            if group >> g & 1:
+                assignment[g] = a
+    return value, tuple(assignment), positions
+
+
+def _relaxed_by_enumeration(users, height, cfg: EnvConfig, grid_step_m):
+    """Every one of the ``A^G`` assignments, each drone's position on a grid (the reference)."""
+    best = None
+    for assignment in itertools.product(range(cfg.num_uavs), repeat=cfg.num_users):
+        value, positions = 0.0, {}
+        for a in set(assignment):
+            members = users[[g for g in range(cfg.num_users) if assignment[g] == a]]
+            positions[a], v = best_single_drone_position(members, height, cfg.area_m, grid_step_m)
+            value += v
+        if best is None or value < best[0] - 1e-12:
+            best = (value, assignment, positions)
+    return best
+
+
+def _relaxed_values(params: EnvParams, cfg: EnvConfig, xy, assignment):
+    """``(each user's SE alone with its drone at p_max [G], the eq. (4) team reward)``."""
+    users = np.asarray(params.user_xy_m, np.float64)
     dtype = float_dtype()
     alone = []
     for g in range(cfg.num_users):
@@ -248,15 +268,7 @@ def relaxed_optimum(
         pilot_power_mode=cfg.pilot_power,
     )
     full = float(jnp.sum(physics.stream_reward(gamma, power_w, params.p_max_w)))
-    return {
-        "uav_xy_m": xy,
-        "assignment": np.asarray(assignment),
-        "log2_distance_sum": value,
-        "interference_free_se": np.asarray(alone),
-        "interference_free_per_step": float(sum(alone)),
-        "full_eq4_per_step": full,
-        "per_episode": cfg.episode_length * float(sum(alone)),
-    }
+    return alone, full
 
 
 def _team_reward(cell: jax.Array, level: jax.Array, params: EnvParams, cfg: EnvConfig):
@@ -408,13 +420,8 @@ def best_response(
                 if values[i] > value + 1e-9:
                     cells, value, improved = trial[i], float(values[i]), True
                 xy = cells.astype(np.float64) * cfg.lattice_spacing_m
-                beta = physics.large_scale_gain(
-                    jnp.asarray(xy, float_dtype()),
-                    params.user_xy_m,
-                    params.height_m,
-                    params.path_loss_exponent,
-                    params.gain_constant,
-                    cfg.beta_convention,
+                beta = physics.gains(
+                    jnp.asarray(xy, float_dtype()), params.user_xy_m, params, cfg.beta_convention
                 )
                 served = np.flatnonzero(np.asarray(physics.associate(beta)) == a)
                 for g in served:

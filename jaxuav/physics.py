@@ -61,6 +61,24 @@ def large_scale_gain(
     return gain_constant * jnp.exp(-exponent * jnp.log(dist_sq_m2))
 
 
+def gains(
+    uav_xy_m: jax.Array, user_xy_m: jax.Array, params: EnvParams, beta_convention: str = "power"
+) -> jax.Array:
+    """:func:`large_scale_gain` ``beta [G, A]`` with the height and path loss of ``params``.
+
+    The one place that unpacks ``params`` for the gains: the environment, :func:`sinr`,
+    the optima and the Monte-Carlo genie all call it.
+    """
+    return large_scale_gain(
+        uav_xy_m,
+        user_xy_m,
+        params.height_m,
+        params.path_loss_exponent,
+        params.gain_constant,
+        beta_convention,
+    )
+
+
 def associate(beta: jax.Array) -> jax.Array:
     """Serving drone of every user, ``a(g) = argmax_a beta_ga`` ``[G]`` int32 (docs/model.md §1.4).
 
@@ -351,14 +369,7 @@ def sinr(
       mu_mode, beta_convention, pilot_power_mode: the model-reading switches
         of :class:`jaxuav.EnvConfig`; defaults are docs/model.md's readings.
     """
-    beta = large_scale_gain(
-        uav_xy_m,
-        user_xy_m,
-        params.height_m,
-        params.path_loss_exponent,
-        params.gain_constant,
-        beta_convention,
-    )
+    beta = gains(uav_xy_m, user_xy_m, params, beta_convention)
     return sinr_from_gains(
         beta,
         associate(beta),

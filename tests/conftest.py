@@ -1,10 +1,27 @@
 """Shared fixtures: float32/float64 switching and the docs/model.md §7 reference geometry."""
 
-import jax
-import matplotlib
-import pytest
+import os
 
-matplotlib.use("agg")
+import jax
+import pytest
+from hypothesis import settings
+
+try:  # the [figures] extra; the tests that draw skip without it
+    import matplotlib
+
+    matplotlib.use("agg")
+except ImportError:
+    pass
+
+# Few examples in the default suite, many more under -m slow (or HYPOTHESIS_PROFILE=slow).
+settings.register_profile("default", max_examples=12, deadline=None)
+settings.register_profile("slow", max_examples=100, deadline=None)
+
+
+def pytest_configure(config):
+    marks = config.getoption("-m") or ""
+    wanted = "slow" if "slow" in marks and "not slow" not in marks else "default"
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", wanted))
 
 
 def x64(enabled: bool):

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxuav
@@ -271,7 +271,6 @@ def test_same_key_same_trajectory_different_key_different():
     assert not np.array_equal(a[1], c[1])
 
 
-@settings(max_examples=12, deadline=None)
 @given(
     st.integers(1, 4),
     st.integers(1, 5),

@@ -353,13 +353,12 @@ def test_the_row_sums_hold_no_reduced_precision_matmul(phase):
     assert _dots(apply, params, state, rows, grads) == []
     sparse = SparseAdam(LR, B1, B2, EPS)
     head = zero_head_grads(params["params"]["input"]["kernel"])
-    precisions = _dots(
+    sparse_dots = _dots(
         lambda p, s: sparse.apply(p, s, rows, grads, head, jnp.bool_(True)),
         params,
         sparse.init(params),
     )
-    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
-    assert precisions and all(p == highest for p in precisions), precisions
+    assert sparse_dots == []
 
 
 def test_a_non_finite_gradient_stays_in_its_own_row():

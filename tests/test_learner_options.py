@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxuav
 from train import replay
 from train.config import DQNConfig, preset
 from train.learner import make_chunk, make_env, td_loss_of_q, td_target
@@ -213,6 +214,44 @@ def _esc(text: str) -> str:
     import re
 
     return re.escape(text)
+
+
+def _other_value(field, default):
+    """A valid value of ``field`` other than the quick preset's ``default``."""
+    from train.flags import CHOICES
+
+    if isinstance(default, bool):
+        return not default
+    if field in CHOICES:
+        return next(c for c in CHOICES[field] if c != default)
+    if isinstance(default, int):
+        return default + 1
+    return default / 2
+
+
+def test_every_config_field_has_a_generated_flag():
+    """The list comes from the dataclasses: a new field without a flag fails here."""
+    import dataclasses
+
+    from train.dqn import build_parser, config_from_args
+    from train.flags import config_fields
+
+    base = preset("quick")
+    for cls, source in ((jaxuav.EnvConfig, base.env), (type(base), base)):
+        for field in config_fields(cls):
+            default = getattr(source, field.name)
+            value = _other_value(field.name, default)
+            flag = "--" + field.name.replace("_", "-")
+            if isinstance(value, bool):
+                argv = [flag if value else "--no-" + flag[2:]]
+            else:
+                argv = [flag, str(value)]
+            cfg = config_from_args(build_parser().parse_args(["--preset", "quick", *argv]))
+            got = getattr(cfg.env if cls is jaxuav.EnvConfig else cfg, field.name)
+            assert got == value, (flag, got, value)
+            if field.name != "num_episodes":  # it also picks a chunk that divides it
+                changed = dataclasses.replace(source, **{field.name: value})
+                assert (cfg.env if cls is jaxuav.EnvConfig else cfg) == changed, flag
 
 
 def test_every_option_has_a_flag():

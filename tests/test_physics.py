@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 import jaxuav
@@ -139,7 +139,6 @@ def params_for(uav, users, antennas, **kw):
     return jaxuav.make_params(cfg, users, jnp.zeros((len(uav), 2)), num_antennas=antennas, **kw)
 
 
-@settings(max_examples=60, deadline=None)
 @given(networks(), st.floats(1e-3, 1e3))
 def test_scaling_powers_and_noise_leaves_sinr_unchanged(net, factor):
     uav, users, power, antennas = net
@@ -151,7 +150,6 @@ def test_scaling_powers_and_noise_leaves_sinr_unchanged(net, factor):
         np.testing.assert_allclose(g1, g0, rtol=1e-9)
 
 
-@settings(max_examples=60, deadline=None)
 @given(networks())
 def test_sinr_is_finite_nonnegative_and_zero_when_off(net):
     uav, users, power, antennas = net
@@ -162,7 +160,6 @@ def test_sinr_is_finite_nonnegative_and_zero_when_off(net):
     assert np.all(gamma[power == 0] == 0) and np.all(gamma[power > 0] > 0)
 
 
-@settings(max_examples=60, deadline=None)
 @given(coord, coord, coord, coord, st.floats(0.005, 0.5), st.sampled_from([10, 30, 100]))
 def test_single_user_closed_form(ux, uy, qx, qy, p_w, antennas):
     with x64(True):
@@ -205,7 +202,6 @@ def test_pilot_contamination_ceiling(mu_mode):
         assert gammas[2] == pytest.approx(16.25**2, rel=1e-5)
 
 
-@settings(max_examples=60, deadline=None)
 @given(networks(), st.data())
 def test_adding_a_stream_never_raises_another_streams_sinr(net, data):
     uav, users, power, antennas = net
@@ -232,7 +228,6 @@ def test_adding_a_stream_never_raises_another_streams_sinr(net, data):
             assert np.all(g1[others] <= g0[others] * (1 + 1e-12))
 
 
-@settings(max_examples=40, deadline=None)
 @given(networks(), st.randoms(use_true_random=False))
 def test_relabelling_users_permutes_sinr(net, rnd):
     uav, users, power, antennas = net
@@ -248,7 +243,6 @@ def test_relabelling_users_permutes_sinr(net, rnd):
         np.testing.assert_allclose(g1, g0[perm], rtol=1e-9)
 
 
-@settings(max_examples=40, deadline=None)
 @given(networks())
 def test_sinr_float32_matches_float64(net):
     uav, users, power, antennas = net
@@ -275,7 +269,6 @@ def test_sinr_is_differentiable_in_positions():
     assert grad[0, 0] < 0  # moving drone 0 back towards its user (x = 100) raises the rate
 
 
-@settings(max_examples=60, deadline=None)
 @given(networks(), st.sampled_from(["error_all", "strict"]))
 def test_unrolled_kernel_equals_vectorized_kernel(net, mu_mode):
     uav, users, power, antennas = net

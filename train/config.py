@@ -94,98 +94,8 @@ class DQNConfig:
     def __post_init__(self):
         if isinstance(self.env, dict):
             object.__setattr__(self, "env", jaxuav.EnvConfig(**self.env))
-        for name in ("num_episodes", "hidden_size", "buffer_size", "batch_size", "chunk_episodes"):
-            v = getattr(self, name)
-            require(isinstance(v, int) and 1 <= v <= INT32_MAX, name, v, INT32_RANGE)
-        require(
-            self.total_steps <= INT32_MAX,
-            "num_episodes",
-            self.num_episodes,
-            f"a count with num_episodes x episode_length={self.env.episode_length} <= "
-            f"{INT32_MAX} (the global step is int32)",
-        )
-        require(
-            self.batch_size <= self.buffer_size,
-            "batch_size",
-            self.batch_size,
-            f"<= buffer_size={self.buffer_size}",
-        )
-        require(
-            isinstance(self.target_update_every, int) and self.target_update_every >= 1,
-            "target_update_every",
-            self.target_update_every,
-            "an integer >= 1",
-        )
-        require(
-            math.isfinite(self.learning_rate) and self.learning_rate > 0,
-            "learning_rate",
-            self.learning_rate,
-            "a float > 0",
-        )
-        require(0 <= self.discount <= 1, "discount", self.discount, "[0, 1]")
-        require(0 <= self.eps_end <= 1, "eps_end", self.eps_end, "[0, 1]")
-        require(
-            self.eps_end <= self.eps_start <= 1,
-            "eps_start",
-            self.eps_start,
-            f"[eps_end={self.eps_end}, 1]",
-        )
-        # ε is computed in float32: a decay that overflows it makes ε NaN at step 0.
-        require(
-            math.isfinite(self.eps_decay) and 0 <= self.eps_decay <= FLOAT32_MAX,
-            "eps_decay",
-            self.eps_decay,
-            f"a finite float in [0, {FLOAT32_MAX:.3g}]",
-        )
-        require_choice("eps_schedule", self.eps_schedule, EPS_SCHEDULES)
-        require_choice("target_update_unit", self.target_update_unit, TARGET_UPDATE_UNITS)
-        require_choice("optimizer", self.optimizer, OPTIMIZERS)
-        require(
-            self.optimizer != "sparse_adam" or self.env.obs_mode == "index",
-            "optimizer",
-            self.optimizer,
-            "'adam' with obs_mode='features' (sparse_adam updates rows of the one-hot layer)",
-        )
-        for name in ("double_dqn", "exploring_starts"):
-            require(
-                isinstance(getattr(self, name), bool), name, getattr(self, name), "True or False"
-            )
-        require(
-            isinstance(self.n_step, int) and 1 <= self.n_step <= self.buffer_size,
-            "n_step",
-            self.n_step,
-            f"an integer in [1, buffer_size={self.buffer_size}]",
-        )
-        require_choice("loss", self.loss, LOSSES)
-        require(
-            math.isfinite(self.huber_delta) and self.huber_delta > 0,
-            "huber_delta",
-            self.huber_delta,
-            "a float > 0",
-        )
-        require(0 < self.target_tau <= 1, "target_tau", self.target_tau, "(0, 1]")
-        if self.exploring_starts:
-            require(
-                self.env.num_uavs <= self.env.num_cells,
-                "exploring_starts",
-                self.exploring_starts,
-                f"False with more drones ({self.env.num_uavs}) than lattice points "
-                f"({self.env.num_cells})",
-            )
-        require(
-            isinstance(self.users_seed, int) and 0 <= self.users_seed < 2**32,
-            "users_seed",
-            self.users_seed,
-            "an integer in [0, 2**32 - 1]",
-        )
-        require(
-            math.isfinite(self.num_antennas)
-            and self.num_antennas == int(self.num_antennas)
-            and self.env.num_pilots < self.num_antennas <= INT32_MAX,
-            "num_antennas",
-            self.num_antennas,
-            f"an integer in ({self.env.num_pilots} = num_pilots, {INT32_MAX}]",
-        )
+        for check in (_check_sizes, _check_schedule, _check_options):
+            check(self)
 
     @property
     def steps_per_episode(self) -> int:
@@ -203,6 +113,119 @@ class DQNConfig:
         d = dict(d)
         d["env"] = jaxuav.EnvConfig(**d["env"])
         return cls(**d)
+
+
+def _check_sizes(cfg: DQNConfig) -> None:
+    """Counts, memory and batch, and the int32 global step."""
+    for name in ("num_episodes", "hidden_size", "buffer_size", "batch_size", "chunk_episodes"):
+        v = getattr(cfg, name)
+        require(isinstance(v, int) and 1 <= v <= INT32_MAX, name, v, INT32_RANGE)
+    require(
+        cfg.total_steps <= INT32_MAX,
+        "num_episodes",
+        cfg.num_episodes,
+        f"a count with num_episodes x episode_length={cfg.env.episode_length} <= "
+        f"{INT32_MAX} (the global step is int32)",
+    )
+    require(
+        cfg.batch_size <= cfg.buffer_size,
+        "batch_size",
+        cfg.batch_size,
+        f"<= buffer_size={cfg.buffer_size}",
+    )
+    require(
+        isinstance(cfg.target_update_every, int) and cfg.target_update_every >= 1,
+        "target_update_every",
+        cfg.target_update_every,
+        "an integer >= 1",
+    )
+    require(
+        isinstance(cfg.n_step, int) and 1 <= cfg.n_step <= cfg.buffer_size,
+        "n_step",
+        cfg.n_step,
+        f"an integer in [1, buffer_size={cfg.buffer_size}]",
+    )
+
+
+def _check_schedule(cfg: DQNConfig) -> None:
+    """Learning rate, discount and the ε schedule (finite in float32)."""
+    require(
+        math.isfinite(cfg.learning_rate) and cfg.learning_rate > 0,
+        "learning_rate",
+        cfg.learning_rate,
+        "a float > 0",
+    )
+    require(0 <= cfg.discount <= 1, "discount", cfg.discount, "[0, 1]")
+    require(0 <= cfg.eps_end <= 1, "eps_end", cfg.eps_end, "[0, 1]")
+    require(
+        cfg.eps_end <= cfg.eps_start <= 1,
+        "eps_start",
+        cfg.eps_start,
+        f"[eps_end={cfg.eps_end}, 1]",
+    )
+    # ε is computed in float32: a decay that overflows it makes ε NaN at step 0.
+    require(
+        math.isfinite(cfg.eps_decay) and 0 <= cfg.eps_decay <= FLOAT32_MAX,
+        "eps_decay",
+        cfg.eps_decay,
+        f"a finite float in [0, {FLOAT32_MAX:.3g}]",
+    )
+
+
+def _check_options(cfg: DQNConfig) -> None:
+    """The choices, the learner options, the drop's seed and the antennas."""
+    require_choice("eps_schedule", cfg.eps_schedule, EPS_SCHEDULES)
+    require_choice("target_update_unit", cfg.target_update_unit, TARGET_UPDATE_UNITS)
+    require_choice("optimizer", cfg.optimizer, OPTIMIZERS)
+    require(
+        cfg.optimizer != "sparse_adam" or cfg.env.obs_mode == "index",
+        "optimizer",
+        cfg.optimizer,
+        "'adam' with obs_mode='features' (sparse_adam updates rows of the one-hot layer)",
+    )
+    for name in ("double_dqn", "exploring_starts"):
+        require(isinstance(getattr(cfg, name), bool), name, getattr(cfg, name), "True or False")
+    require_choice("loss", cfg.loss, LOSSES)
+    require(
+        math.isfinite(cfg.huber_delta) and cfg.huber_delta > 0,
+        "huber_delta",
+        cfg.huber_delta,
+        "a float > 0",
+    )
+    require(0 < cfg.target_tau <= 1, "target_tau", cfg.target_tau, "(0, 1]")
+    if cfg.exploring_starts:
+        require(
+            cfg.env.num_uavs <= cfg.env.num_cells,
+            "exploring_starts",
+            cfg.exploring_starts,
+            f"False with more drones ({cfg.env.num_uavs}) than lattice points "
+            f"({cfg.env.num_cells})",
+        )
+    require(
+        isinstance(cfg.users_seed, int) and 0 <= cfg.users_seed < 2**32,
+        "users_seed",
+        cfg.users_seed,
+        "an integer in [0, 2**32 - 1]",
+    )
+    require(
+        math.isfinite(cfg.num_antennas)
+        and cfg.num_antennas == int(cfg.num_antennas)
+        and cfg.env.num_pilots < cfg.num_antennas <= INT32_MAX,
+        "num_antennas",
+        cfg.num_antennas,
+        f"an integer in ({cfg.env.num_pilots} = num_pilots, {INT32_MAX}]",
+    )
+
+
+def chunk_size(config: DQNConfig) -> int:
+    """Episodes per compiled chunk; ``ValueError`` unless one chunk size serves the run."""
+    chunk = min(config.chunk_episodes, config.num_episodes)
+    if config.num_episodes % chunk:
+        raise ValueError(
+            f"chunk_episodes={config.chunk_episodes} is out of range: allowed a divisor of "
+            f"num_episodes={config.num_episodes}, so that one compiled chunk serves the run"
+        )
+    return chunk
 
 
 #: Base seeds are taken as 32 bits (x64 off): a larger one would repeat a smaller one.

@@ -16,9 +16,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxuav.config import OBS_MODES, POWER_ACTION_SCOPES, REWARD_MODES
-from train import driver, io, rundir, sharding, signals
-from train.config import LOSSES, OPTIMIZERS, PRESETS, TARGET_UPDATE_UNITS, check_seeds, preset
+import jaxuav
+from train import driver, flags, io, rundir, sharding, signals
+from train.config import PRESETS, DQNConfig, check_seeds, preset
 from train.errors import fail, file_errors_as_one_line
 from train.learner import make_env
 from train.references import reference_values
@@ -32,44 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=1, help="number of seeds (a vmap axis)")
     p.add_argument("--seed", type=int, default=0, help="base seed; seed keys are split from it")
     p.add_argument("--preset", default="paper", choices=sorted(PRESETS))
-    p.add_argument("--episodes", type=int, help="override num_episodes")
-    p.add_argument("--episode-length", type=int, help="override the env's episode_length")
-    p.add_argument("--chunk-episodes", type=int, help="episodes per compiled chunk/checkpoint")
-    p.add_argument("--uavs", type=int, help="drones")
-    p.add_argument("--users", type=int, help="ground users")
-    p.add_argument("--pilots", type=int, help="pilot sequences")
-    p.add_argument("--levels", type=int, help="non-zero power levels n")
-    p.add_argument("--antennas", type=float, help="antennas per drone M")
-    p.add_argument("--lattice-spacing", type=float, help="drone lattice step, metres")
-    p.add_argument("--mu-mode", choices=["error_all", "strict"])
-    p.add_argument("--optimizer", choices=list(OPTIMIZERS))
-    p.add_argument("--learning-rate", type=float)
-    p.add_argument("--eps-decay", type=float, help="ε decay rate per global step (eq. 2)")
-    p.add_argument("--start", choices=["corners", "random"], help="drone start points")
-    p.add_argument("--obs-mode", choices=list(OBS_MODES), help="one-hot index or features")
-    p.add_argument("--reward-mode", choices=list(REWARD_MODES), help="team or own users' streams")
-    p.add_argument(
-        "--power-action-scope", choices=list(POWER_ACTION_SCOPES), help="whose power a drone sets"
-    )
-    learner = p.add_argument_group("learner options beyond the paper (docs/study.md)")
-    learner.add_argument("--hidden-size", type=int, help="hidden ReLU units")
-    learner.add_argument("--buffer-size", type=int, help="replay memory per agent")
-    learner.add_argument("--batch-size", type=int, help="minibatch")
-    learner.add_argument("--target-update-every", type=int, help="target sync period")
-    learner.add_argument("--target-update-unit", choices=list(TARGET_UPDATE_UNITS))
-    learner.add_argument("--target-tau", type=float, help="Polyak factor in (0, 1]; 1: copy")
-    learner.add_argument(
-        "--double-dqn", action="store_true", default=None, help="Double DQN targets"
-    )
-    learner.add_argument("--n-step", type=int, help="n-step returns (1: one-step)")
-    learner.add_argument("--loss", choices=list(LOSSES), help="TD loss")
-    learner.add_argument("--huber-delta", type=float, help="δ of the Huber loss")
-    learner.add_argument(
-        "--exploring-starts",
-        action="store_true",
-        default=None,
-        help="train from random drone start points (evaluation keeps --start)",
-    )
+    flags.add_config_flags(p)
     p.add_argument("--out", type=Path, default=Path("runs"), help="parent of run directories")
     p.add_argument("--name", help="run directory name (default: preset-seeds-time)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
@@ -112,45 +75,6 @@ def _start_processes(args) -> None:
         args.devices = "all"
 
 
-#: Flags that set a field of the environment's config: flag dest -> ``EnvConfig`` field.
-ENV_FLAGS = {
-    "uavs": "num_uavs",
-    "users": "num_users",
-    "pilots": "num_pilots",
-    "levels": "num_power_levels",
-    "lattice_spacing": "lattice_spacing_m",
-    "episode_length": "episode_length",
-    "mu_mode": "mu_mode",
-    "start": "start",
-    "obs_mode": "obs_mode",
-    "reward_mode": "reward_mode",
-    "power_action_scope": "power_action_scope",
-}
-#: Flags that set a field of the run's config: flag dest -> ``DQNConfig`` field.
-CONFIG_FLAGS = {
-    "episodes": "num_episodes",
-    "chunk_episodes": "chunk_episodes",
-    "antennas": "num_antennas",
-    **{
-        name: name
-        for name in (
-            "optimizer",
-            "learning_rate",
-            "eps_decay",
-            "hidden_size",
-            "buffer_size",
-            "batch_size",
-            "target_update_every",
-            "target_update_unit",
-            "target_tau",
-            "double_dqn",
-            "n_step",
-            "loss",
-            "huber_delta",
-            "exploring_starts",
-        )
-    },
-}
 #: Flags that only say where a new run goes (meaningless with --resume).
 NEW_RUN_FLAGS = ("preset", "out", "name", "overwrite")
 
@@ -163,28 +87,20 @@ def given_flags(argv) -> set[str]:
     return set(vars(parser.parse_args(argv)))
 
 
-def _overrides(args, table: dict) -> dict:
-    return {
-        field: getattr(args, dest)
-        for dest, field in table.items()
-        if getattr(args, dest) is not None
-    }
-
-
 def config_from_args(args):
     """The run's ``DQNConfig`` from the preset and the flags; ``ValueError`` names a bad one."""
-    for flag, value in (("episodes", args.episodes), ("chunk_episodes", args.chunk_episodes)):
+    for name in ("num_episodes", "chunk_episodes"):
+        value = getattr(args, name)
         if value is not None and value < 1:
-            name = "num_episodes" if flag == "episodes" else flag
             raise ValueError(f"{name}={value} is out of range: allowed an integer >= 1")
-    env_overrides = _overrides(args, ENV_FLAGS)
-    overrides = _overrides(args, CONFIG_FLAGS)
-    if args.chunk_episodes is None and args.episodes is not None:
+    env_overrides, overrides = flags.overrides(args)
+    if args.chunk_episodes is None and args.num_episodes is not None:
         # The preset's chunk may not divide a user-chosen episode count: use the largest
         # divisor no bigger than it, so one compiled chunk still serves the whole run.
         default_chunk = PRESETS[args.preset]().chunk_episodes
+        episodes = args.num_episodes
         overrides["chunk_episodes"] = max(
-            d for d in range(1, min(default_chunk, args.episodes) + 1) if args.episodes % d == 0
+            d for d in range(1, min(default_chunk, episodes) + 1) if episodes % d == 0
         )
     return preset(args.preset, env_overrides=env_overrides, **overrides)
 
@@ -351,8 +267,10 @@ def check_resume_flags(args, given: set[str], config, manifest: dict) -> None:
             )
     saved = {"seeds": ("num_seeds", manifest["num_seeds"])}
     saved["seed"] = ("base_seed", manifest["base_seed"])
-    saved.update({d: (f, getattr(config.env, f)) for d, f in ENV_FLAGS.items()})
-    saved.update({d: (f, getattr(config, f)) for d, f in CONFIG_FLAGS.items() if d != "episodes"})
+    for source, cls in ((config.env, jaxuav.EnvConfig), (config, DQNConfig)):
+        for field in flags.config_fields(cls):
+            if field.name != "num_episodes":  # an extension (driver.extended)
+                saved[field.name] = (field.name, getattr(source, field.name))
     for dest in sorted(given & saved.keys()):
         field, value = saved[dest]
         if getattr(args, dest) != value:
@@ -371,7 +289,7 @@ def _checked(args, given: set[str], mesh):
     if args.resume is not None:
         config, manifest = driver.load_run(args.resume)
         check_resume_flags(args, given, config, manifest)
-        return driver.extended(config, args.episodes), args.resume
+        return driver.extended(config, args.num_episodes), args.resume
     check_seeds(args.seeds, args.seed)
     config = config_from_args(args)
     name = args.name or f"{args.preset}-s{args.seeds}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -417,7 +335,7 @@ def _main(args, given: set[str], t0) -> dict:
     try:
         if args.resume is not None:
             carry, metrics = driver.resume(
-                run_dir, not args.no_progress, args.stop_after_chunks, mesh, args.episodes
+                run_dir, not args.no_progress, args.stop_after_chunks, mesh, args.num_episodes
             )
         else:
             carry, metrics = driver.run(

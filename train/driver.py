@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from train import io, rundir, sharding, signals
-from train.config import DQNConfig
+from train.config import DQNConfig, chunk_size
 from train.learner import make_chunk, seed_keys, steady_chunk
 
 
@@ -53,19 +53,9 @@ def check_run(config: DQNConfig, num_seeds: int, mesh=None) -> None:
     ``ValueError`` names the field: the chunk size, the seed count over the devices and
     the memory the training state needs.
     """
-    _chunk_size(config)
+    chunk_size(config)
     sharding.check_seeds(num_seeds, mesh)
     check_memory(config, num_seeds)
-
-
-def _chunk_size(config: DQNConfig) -> int:
-    chunk = min(config.chunk_episodes, config.num_episodes)
-    if config.num_episodes % chunk:
-        raise ValueError(
-            f"chunk_episodes={config.chunk_episodes} is out of range: allowed a divisor of "
-            f"num_episodes={config.num_episodes}, so that one compiled chunk serves the run"
-        )
-    return chunk
 
 
 def default_seeds_per_call() -> int | None:
@@ -94,7 +84,7 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
     if seeds_per_call == "auto":
         seeds_per_call = default_seeds_per_call()
     init, run = make_chunk(config)
-    chunk = _chunk_size(config)
+    chunk = chunk_size(config)
 
     def init_from_key_data(key_data):
         return init(jax.random.wrap_key_data(key_data))
@@ -274,7 +264,7 @@ def _write_chunk(run_dir: Path, metrics, checkpoint, manifest, rotate: bool) -> 
 def _train_loop(
     config, run_dir, carry, done, metrics, manifest, run_seeds, progress, stop_after, rotate=True
 ):
-    chunk = _chunk_size(config)
+    chunk = chunk_size(config)
     writer = sharding.is_writer()
     chunks_run = 0
     while done < config.num_episodes:

@@ -247,8 +247,8 @@ class LazyAdam:
         c = state.count if phase_count is None else jnp.asarray(phase_count, jnp.int32)
         head_params = _head_of(params)
         head, head_state = self._head.update(_head_of(head_grads), state.head, head_params)
-        head = _gated(enabled, optax.apply_updates(head_params, head), head_params)
-        head_state = _gated(enabled, head_state, state.head)
+        head = gated(enabled, optax.apply_updates(head_params, head), head_params)
+        head_state = gated(enabled, head_state, state.head)
         kernel = _get(params, KERNEL_PATH)
         stored = (kernel, state.rows.mu, state.rows.nu, state.rows.last)
 
@@ -262,14 +262,14 @@ class LazyAdam:
             update, moments = adam.update(grad, moments)
             new_kernel = optax.apply_updates(kernel, -self.learning_rate * update)
             last = jnp.full_like(state.rows.last, count)
-            return _gated(enabled, (new_kernel, moments.mu, moments.nu, last), stored)
+            return gated(enabled, (new_kernel, moments.mu, moments.nu, last), stored)
 
         def sparse(_):
             summed = sum_duplicate_rows(rows, row_grads)
             new_rows = (*self._row_step(current, summed, count), jnp.full_like(rows, count))
             if enabled is not True:
                 # A disabled step keeps what was stored, not the caught-up values.
-                new_rows = _gated(enabled, new_rows, tuple(x[rows] for x in stored))
+                new_rows = gated(enabled, new_rows, tuple(x[rows] for x in stored))
             return tuple(x.at[rows].set(r) for x, r in zip(stored, new_rows, strict=True))
 
         if phase == "dense":
@@ -303,13 +303,10 @@ class LazyAdam:
 
     def _row_step(self, current: Rows, grad, count):
         """optax's Adam update of the given rows, at step ``count`` (already incremented)."""
-        b1, b2 = self.b1, self.b2
-        mu = (1 - b1) * grad + b1 * current.mu
-        nu = (1 - b2) * (grad * grad) + b2 * current.nu
-        mu_hat = mu / (1 - b1**count).astype(mu.dtype)
-        nu_hat = nu / (1 - b2**count).astype(nu.dtype)
-        update = mu_hat / (jnp.sqrt(nu_hat) + self.eps)
-        return current.kernel + (-self.learning_rate) * update, mu, nu
+        return adam_step(
+            current.kernel, grad, current.mu, current.nu, count,
+            self.learning_rate, self.b1, self.b2, self.eps,
+        )  # fmt: skip
 
     def _catch_up(self, old: Rows, last, count, phase_count, phase=None) -> Rows:
         """``old`` rows, current as of steps ``last [R]``, brought to step ``count``."""
@@ -376,7 +373,21 @@ def _quadrature_error(b1, b2, eps, window, dense_until, bias_until) -> float:
     return worst
 
 
-def _gated(enabled, new, old):
+def adam_step(param, grad, mu, nu, count, learning_rate, b1, b2, eps):
+    """optax's Adam update ``(param, mu, nu)`` at step ``count`` (already incremented).
+
+    The one copy of Adam's arithmetic in this project outside optax itself: the lazy
+    optimiser's batch rows and :mod:`train.sparse_adam` both use it.
+    """
+    mu = (1 - b1) * grad + b1 * mu
+    nu = (1 - b2) * (grad * grad) + b2 * nu
+    mu_hat = mu / (1 - b1**count).astype(mu.dtype)
+    nu_hat = nu / (1 - b2**count).astype(nu.dtype)
+    update = mu_hat / (jnp.sqrt(nu_hat) + eps)
+    return param + (-learning_rate) * update, mu, nu
+
+
+def gated(enabled, new, old):
     """``new`` where ``enabled``, else ``old``; a Python ``True`` (a static promise) adds no op."""
     if enabled is True:
         return new

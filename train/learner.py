@@ -33,15 +33,13 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
 from flax import struct
 
 import jaxuav
-from train import replay, threefry
-from train.config import DQNConfig
-from train.lazy_adam import PHASES, LazyAdam, LazyAdamState
-from train.network import QNetwork, q_from_input_rows
-from train.sparse_adam import SparseAdam
+from train import optimizers, replay, threefry
+from train.config import DQNConfig, chunk_size
+from train.network import QNetwork
+from train.optimizers import td_loss_of_q, td_target  # noqa: F401  (public here too)
 
 # Same bits, fewer ops per draw inside the step (train/threefry.py).
 threefry.unroll_on_cpu()
@@ -65,18 +63,19 @@ class Carry:
     episode: jax.Array  # [] int32 episodes so far
 
 
-def make_env(config: DQNConfig, training: bool = False):
+def make_env(config: DQNConfig, training: bool = False, **physical):
     """The jaxuav environment and params a config describes (users from ``users_seed``).
 
     ``training=True`` gives the environment the learner plays, which starts the drones
     at random points when ``config.exploring_starts``; evaluation uses the default.
+    ``physical`` overrides :class:`jaxuav.EnvParams` fields (a sweep's axis).
     """
     env_config = config.env
     if training and config.exploring_starts:
         env_config = dataclasses.replace(env_config, start="random")
     env = jaxuav.UAVEnv(env_config)
-    params = env.default_params(jax.random.key(config.users_seed), num_antennas=config.num_antennas)
-    return env, params
+    key = jax.random.key(config.users_seed)
+    return env, env.default_params(key, num_antennas=config.num_antennas, **physical)
 
 
 def epsilon(config: DQNConfig, step: jax.Array) -> jax.Array:
@@ -106,18 +105,12 @@ def make_network(config: DQNConfig, env) -> QNetwork:
 
 
 def make_optimizer(config: DQNConfig, env=None):
-    """The optimiser a config names, for the network of ``env``.
+    """The optimiser a config names, unwrapped (see :func:`train.optimizers.make_optimizer`)."""
+    return optimizers.make_optimizer(config, _one_hot(env))
 
-    ``"adam"`` is the paper's Adam: lazy and exact (:class:`train.lazy_adam.LazyAdam`)
-    on a one-hot input layer, ``optax.adam`` on a feature input (every weight has a
-    gradient there). ``"adam_dense"`` is ``optax.adam`` everywhere, the reference.
-    """
-    one_hot = env is None or isinstance(env.observation_space, jaxuav.spaces.Discrete)
-    if config.optimizer == "sparse_adam":
-        return SparseAdam(config.learning_rate)
-    if config.optimizer == "adam" and one_hot:
-        return LazyAdam(config.learning_rate)
-    return optax.adam(config.learning_rate)
+
+def _one_hot(env) -> bool:
+    return env is None or isinstance(env.observation_space, jaxuav.spaces.Discrete)
 
 
 def learn_count(step_number, batch_size: int):
@@ -130,68 +123,251 @@ def learn_count(step_number, batch_size: int):
     return jnp.maximum(jnp.asarray(step_number, jnp.int32) - (batch_size - 1), 0)
 
 
-def td_target(batch: replay.Transition, q_next_target, discount, q_next_online=None):
-    """``r + γ (1 - terminated) V(s')`` per sample ``[B]``.
+@dataclasses.dataclass(frozen=True)
+class Learner:
+    """What a step needs besides the carry: the config, the env, the network, the optimiser.
 
-    ``V(s') = max_a' Q_target(s', a')``, or with ``q_next_online`` (Double DQN)
-    ``Q_target(s', argmax_a' Q_online(s', a'))``. ``discount`` is γ, or ``[B]`` of
-    ``γ^m`` for n-step returns (:func:`train.replay.sample_n_step`).
+    ``optimizer`` has the interface of :mod:`train.optimizers`; the functions below never
+    ask which optimiser it is.
     """
-    if q_next_online is None:
-        next_value = jnp.max(q_next_target, axis=1)
-    else:
-        best = jnp.argmax(q_next_online, axis=1)
-        next_value = jnp.take_along_axis(q_next_target, best[:, None], axis=1)[:, 0]
-    not_terminal = 1.0 - batch.terminated.astype(q_next_target.dtype)
-    return batch.reward + discount * not_terminal * next_value
+
+    config: DQNConfig
+    env: Any
+    env_params: Any
+    network: Any
+    optimizer: Any
+
+    @property
+    def num_agents(self) -> int:
+        return self.env.num_agents
 
 
-def td_loss_of_q(
-    q,
-    q_next_target,
-    batch: replay.Transition,
-    discount,
-    q_next_online=None,
-    loss: str = "squared",
-    huber_delta: float = 1.0,
-) -> jax.Array:
-    """Mean TD loss of ``q [B, actions]`` against :func:`td_target`.
-
-    ``loss="squared"``: ``mean (Q(s, a) - y)^2`` (the paper's); ``"huber"``:
-    ``mean optax.huber_loss(Q(s, a), y, huber_delta)``.
-    """
-    q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=1)[:, 0]
-    target = jax.lax.stop_gradient(td_target(batch, q_next_target, discount, q_next_online))
-    if loss == "huber":
-        return jnp.mean(optax.losses.huber_loss(q_taken, target, delta=huber_delta))
-    return jnp.mean((q_taken - target) ** 2)
+def make_learner(config: DQNConfig, env=None, env_params=None, network=None) -> Learner:
+    if env is None:
+        env, env_params = make_env(config, training=True)
+    network = network or make_network(config, env)
+    optimizer = optimizers.for_trainer(config, network, _one_hot(env))
+    return Learner(config, env, env_params, network, optimizer)
 
 
-def td_loss(network: QNetwork, config: DQNConfig):
-    """``loss(params, target_params, batch, discount)``: the config's TD loss over a minibatch."""
+def init_carry(learner: Learner, key: jax.Array) -> Carry:
+    """A seed's training state before its first step."""
+    key_net, key_reset, key_run = jax.random.split(key, 3)
+    obs, env_state = learner.env.reset(key_reset, learner.env_params)
+    agents = learner.num_agents
+    params = jax.vmap(learner.network.init)(jax.random.split(key_net, agents), obs)
+    example = replay.Transition(
+        obs=obs,
+        action=jnp.zeros((agents,), jnp.int32),
+        reward=jnp.zeros((agents,), jnp.float32),
+        next_obs=obs,
+        terminated=jnp.zeros((agents,), bool),
+        episode_end=jnp.zeros((agents,), bool) if learner.config.n_step > 1 else None,
+    )
+    return Carry(
+        params=params,
+        target_params=params,
+        opt_state=jax.vmap(learner.optimizer.init)(params),
+        memory=replay.init(example, learner.config.buffer_size),
+        env_state=env_state,
+        obs=obs,
+        key=jax.random.key_data(key_run),
+        global_step=jnp.zeros((), jnp.int32),
+        episode=jnp.zeros((), jnp.int32),
+    )
 
-    def loss(params, target_params, batch: replay.Transition, discount) -> jax.Array:
-        q_next = network.apply(target_params, batch.next_obs)
-        q_next_online = network.apply(params, batch.next_obs) if config.double_dqn else None
-        return td_loss_of_q(
-            network.apply(params, batch.obs),
-            q_next,
-            batch,
-            discount,
-            q_next_online,
-            config.loss,
-            config.huber_delta,
+
+def act(learner: Learner, carry: Carry, key_explore, key_random, count, phase) -> jax.Array:
+    """Every agent's ε-greedy action ``[A]`` at its current observation."""
+    q_values = functools.partial(learner.optimizer.q_values, count=count, phase=phase)
+    q = jax.vmap(q_values)(carry.params, carry.opt_state, carry.obs)
+    return epsilon_greedy(key_explore, key_random, q, epsilon(learner.config, carry.global_step))
+
+
+def transition(learner: Learner, carry: Carry, action, reward, terminated, truncated, info):
+    """Each agent's transition ``[A]`` of this step, ``s'`` the pre-reset observation."""
+    agents = learner.num_agents
+    return replay.Transition(
+        obs=carry.obs,
+        action=action,
+        reward=reward.astype(jnp.float32),
+        next_obs=info["final_observation"],
+        terminated=jnp.broadcast_to(terminated, (agents,)),
+        episode_end=(
+            jnp.broadcast_to(terminated | truncated, (agents,))
+            if learner.config.n_step > 1
+            else None
+        ),
+    )
+
+
+def sample(learner: Learner, memory: replay.ReplayState, key: jax.Array):
+    """A minibatch per agent and its bootstrap discounts ``[A]`` or ``[A, B]`` (n-step)."""
+    config = learner.config
+    if config.n_step == 1:
+        batch = replay.sample(memory, key, config.batch_size)
+        return batch, jnp.full((learner.num_agents,), config.discount, jnp.float32)
+    return replay.sample_n_step(memory, key, config.batch_size, config.n_step, config.discount)
+
+
+def learn(learner: Learner, carry: Carry, key: jax.Array, enabled, count, phase):
+    """One optimiser step per agent on a fresh minibatch: ``(params, opt_state, loss [A])``."""
+    batch, discount = sample(learner, carry.memory, key)
+    step = functools.partial(learner.optimizer.learn, phase=phase)
+    return jax.vmap(step, in_axes=(0, 0, 0, 0, 0, None, None))(
+        carry.params, carry.target_params, carry.opt_state, batch, discount, enabled, count
+    )
+
+
+def up_to_date(learner: Learner, carry: Carry, count, phase=None) -> Carry:
+    """The carry with every parameter current (a no-op but for the lazy optimiser)."""
+    params, opt_state = jax.vmap(lambda p, s: learner.optimizer.up_to_date(p, s, count, phase))(
+        carry.params, carry.opt_state
+    )
+    return carry.replace(params=params, opt_state=opt_state)
+
+
+def sync_if(learner: Learner, sync, carry: Carry, count, phase) -> Carry:
+    """Where ``sync`` (unbatched), bring the online network up to date and copy it."""
+    tau = learner.config.target_tau
+
+    def synced():
+        current = up_to_date(learner, carry, count, phase)
+        if tau == 1.0:
+            return current.params, current.opt_state, current.params
+        target = jax.tree.map(
+            lambda online, old: tau * online + (1.0 - tau) * old,
+            current.params,
+            carry.target_params,
         )
+        return current.params, current.opt_state, target
 
-    return loss
+    params, opt_state, target = jax.lax.cond(
+        sync, synced, lambda: (carry.params, carry.opt_state, carry.target_params)
+    )
+    return carry.replace(params=params, opt_state=opt_state, target_params=target)
+
+
+def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> tuple[Carry, dict]:
+    """One environment step of every agent, its transition stored, one learning step."""
+    config = learner.config
+    key, key_explore, key_random, key_env, key_sample = jax.random.split(
+        jax.random.wrap_key_data(carry.key), 5
+    )
+    count = learn_count(step_number, config.batch_size)
+    action = act(learner, carry, key_explore, key_random, count, phase)
+    obs, env_state, reward, terminated, truncated, info = learner.env.step(
+        key_env, carry.env_state, action, learner.env_params
+    )
+    stored = transition(learner, carry, action, reward, terminated, truncated, info)
+    carry = carry.replace(memory=replay.add(carry.memory, stored))
+    # Once the memory holds a batch every step learns (learn gates the first steps).
+    # In the steady phase the memory is long full: a static True compiles no gate.
+    can_learn = True if phase == "steady" else replay.can_sample(carry.memory, config.batch_size)
+    params, opt_state, loss = learn(learner, carry, key_sample, can_learn, count, phase)
+    carry = carry.replace(
+        params=params,
+        opt_state=opt_state,
+        env_state=env_state,
+        obs=obs,
+        key=jax.random.key_data(key),
+        global_step=carry.global_step + 1,
+    )
+    if config.target_update_unit == "steps":
+        # step_number is unbatched under a vmap over seeds (see run_episode), so this is a
+        # real branch, not a select over every weight on every step.
+        sync = (step_number + 1) % config.target_update_every == 0
+        count_after = learn_count(step_number + 1, config.batch_size)
+        carry = sync_if(learner, sync, carry, count_after, phase)
+    return carry, step_record(reward, loss, can_learn, info)
+
+
+def step_record(reward, loss, can_learn, info) -> dict:
+    """What one step adds to its episode's metrics."""
+    record = {
+        "episode_reward": reward,
+        "loss": jnp.where(can_learn, loss, 0.0),
+        "learned": jnp.asarray(can_learn, jnp.float32),
+    }
+    record.update({k: info[k] for k in INFO_SUMS if k in info})
+    if "uav_xy_m" in info:
+        record["final_uav_xy_m"] = info["uav_xy_m"]
+    return record
+
+
+def accumulate(learner: Learner, loop, step_number, phase):
+    # Running sums in the carry: a fixed, sequential order of additions, so a chunked
+    # run reduces exactly like a single scan (a stacked jnp.sum may be reordered).
+    carry, sums = loop
+    carry, record = env_step(learner, carry, step_number, phase)
+    sums = {k: (v if k == "final_uav_xy_m" else sums[k] + v) for k, v in record.items()}
+    return (carry, sums), None
+
+
+def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase):
+    """One episode: its steps, its metrics and, on a sync episode, the target copy."""
+    config = learner.config
+    step = functools.partial(env_step, learner, phase=phase)
+    _, record_shape = jax.eval_shape(step, carry, episode_number)
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record_shape)
+    length = config.steps_per_episode
+    step_numbers = episode_number * length + jnp.arange(length, dtype=jnp.int32)
+    body = functools.partial(accumulate, learner, phase=phase)
+    (carry, sums), _ = jax.lax.scan(body, (carry, zeros), step_numbers)
+    learned = sums.pop("learned")
+    sums["loss"] = sums["loss"] / jnp.maximum(learned, 1.0)
+    sums["epsilon"] = epsilon(config, carry.global_step - 1)
+    if config.target_update_unit == "episodes":
+        # episode_number is the same for every seed (it is not part of the vmapped
+        # carry), so this stays a real branch under vmap: the dense copy runs only on
+        # sync episodes instead of a select over all weights every episode.
+        sync = (episode_number + 1) % config.target_update_every == 0
+        count_after = learn_count((episode_number + 1) * length, config.batch_size)
+        carry = sync_if(learner, sync, carry, count_after, phase)
+    return carry.replace(episode=carry.episode + 1), sums
+
+
+def run_chunk(
+    learner: Learner, carry: Carry, num_episodes: int, first_episode=0, steady: bool = False
+) -> tuple[Carry, dict]:
+    """Play ``num_episodes`` episodes from ``carry``, whose episode count is ``first_episode``.
+
+    Pass ``first_episode`` unbatched (``in_axes=None`` under a vmap over seeds). The
+    returned carry has every parameter up to date (what a checkpoint stores), so a
+    run is defined in chunks: :func:`make_train` scans over the same chunks.
+    ``steady`` (static) compiles the optimiser's steady phase alone; pass
+    :func:`steady_chunk` of the chunk (the result is the same, the code faster).
+    """
+    config, optimizer = learner.config, learner.optimizer
+    first = jnp.asarray(first_episode, jnp.int32)
+    numbers = first + jnp.arange(num_episodes, dtype=jnp.int32)
+    phases = ("steady",) if steady else optimizer.phases
+    if len(phases) == 1:
+        body = functools.partial(run_episode, learner, phase=phases[0])
+    else:
+        # Each episode runs the code of its optimiser phase: one carry-sized branch
+        # per episode instead of branches over the whole kernel on every step.
+        def body(carry, number):
+            length = config.steps_per_episode
+            span = optimizer.span_phase(
+                learn_count(number * length, config.batch_size),
+                learn_count((number + 1) * length, config.batch_size),
+            )
+            branches = [functools.partial(run_episode, learner, phase=p) for p in phases]
+            return jax.lax.switch(span, branches, carry, number)
+
+    carry, metrics = jax.lax.scan(body, carry, numbers)
+    end = (first + num_episodes) * config.steps_per_episode
+    final_phase = "steady" if steady else None
+    return up_to_date(learner, carry, learn_count(end, config.batch_size), final_phase), metrics
 
 
 def make_chunk(
     config: DQNConfig, env=None, env_params=None, network=None
-) -> tuple[Callable[[jax.Array], Carry], Callable[[Carry, int], tuple[Carry, dict]]]:
-    """``(init(key) -> carry, run(carry, num_episodes) -> (carry, metrics))`` for one seed.
+) -> tuple[Callable[[jax.Array], Carry], Callable[..., tuple[Carry, dict]]]:
+    """``(init(key) -> carry, run(carry, num_episodes, first, steady) -> (carry, metrics))``.
 
-    ``metrics`` leaves have a leading ``[num_episodes]`` axis:
+    For one seed. ``metrics`` leaves have a leading ``[num_episodes]`` axis:
     ``episode_reward [A]`` (each agent's summed reward), ``team_reward`` and
     ``stream_reward [G, W]`` (if the env reports them), ``epsilon`` (at the
     episode's end), ``loss [A]`` (mean over the episode's updates) and
@@ -199,273 +375,8 @@ def make_chunk(
     replaces the paper's Q-network (any flax module mapping one observation to
     ``[num_actions]``; the benchmark passes a dense one-hot reference).
     """
-    if env is None:
-        env, env_params = make_env(config, training=True)
-    network = network or make_network(config, env)
-    optimizer = make_optimizer(config, env)
-    lazy = isinstance(optimizer, LazyAdam)
-    loss_fn = td_loss(network, config)
-    n_step = config.n_step
-    num_agents = env.num_agents
-    batch_size = config.batch_size
-
-    def init(key: jax.Array) -> Carry:
-        key_net, key_reset, key_run = jax.random.split(key, 3)
-        obs, env_state = env.reset(key_reset, env_params)
-        agent_keys = jax.random.split(key_net, num_agents)
-        params = jax.vmap(network.init)(agent_keys, obs)
-        opt_state = jax.vmap(optimizer.init)(params)
-        example = replay.Transition(
-            obs=obs,
-            action=jnp.zeros((num_agents,), jnp.int32),
-            reward=jnp.zeros((num_agents,), jnp.float32),
-            next_obs=obs,
-            terminated=jnp.zeros((num_agents,), bool),
-            episode_end=jnp.zeros((num_agents,), bool) if n_step > 1 else None,
-        )
-        return Carry(
-            params=params,
-            target_params=params,
-            opt_state=opt_state,
-            memory=replay.init(example, config.buffer_size),
-            env_state=env_state,
-            obs=obs,
-            key=jax.random.key_data(key_run),
-            global_step=jnp.zeros((), jnp.int32),
-            episode=jnp.zeros((), jnp.int32),
-        )
-
-    def learn(carry: Carry, key: jax.Array, enabled: jax.Array, count: jax.Array, phase):
-        """One Adam step per agent on a fresh minibatch; a no-op where ``enabled`` is False."""
-        if n_step == 1:
-            batch = replay.sample(carry.memory, key, batch_size)
-            discount = jnp.full((num_agents,), config.discount, jnp.float32)
-        else:
-            batch, discount = replay.sample_n_step(
-                carry.memory, key, batch_size, n_step, config.discount
-            )
-        if config.optimizer == "sparse_adam" or lazy:
-            step = functools.partial(row_step, phase=phase)
-            return jax.vmap(step, in_axes=(0, 0, 0, 0, 0, None, None))(
-                carry.params, carry.target_params, carry.opt_state, batch, discount, enabled, count
-            )
-        loss, grads = jax.vmap(jax.value_and_grad(loss_fn))(
-            carry.params, carry.target_params, batch, discount
-        )
-        updates, opt_state = jax.vmap(optimizer.update)(grads, carry.opt_state, carry.params)
-        # Before the memory holds a batch the step is computed and discarded: under vmap
-        # over seeds a cond would become this select anyway.
-        params = jax.tree.map(
-            lambda n, o: jnp.where(enabled, n, o),
-            optax.apply_updates(carry.params, updates),
-            carry.params,
-        )
-        opt_state = jax.tree.map(lambda n, o: jnp.where(enabled, n, o), opt_state, carry.opt_state)
-        return params, opt_state, loss
-
-    def row_step(params, target_params, opt_state, batch, discount, enabled, count, phase):
-        if lazy and phase == "dense":
-            # The dense phase is optax's Adam on the dense gradient, as adam_dense.
-            loss, grads = jax.value_and_grad(loss_fn)(params, target_params, batch, discount)
-            kernel_grad = grads["params"]["input"]["kernel"]
-            params, opt_state = optimizer.apply(
-                params, opt_state, batch.obs, None, None, grads, enabled, count, phase, kernel_grad
-            )
-            return params, opt_state, loss
-        # Differentiate with respect to the gathered rows, never the dense one-hot layer.
-        if lazy:
-            current = optimizer.read(params, opt_state, batch.obs, count, phase)
-            rows = current.kernel
-        else:
-            rows = params["params"]["input"]["kernel"][batch.obs]
-        q_next = network.apply(target_params, batch.next_obs)
-        q_next_online = None
-        if config.double_dqn:
-            if lazy:
-                next_rows = optimizer.read(params, opt_state, batch.next_obs, count, phase).kernel
-            else:
-                next_rows = params["params"]["input"]["kernel"][batch.next_obs]
-            q_next_online = q_from_input_rows(params, next_rows)
-
-        def loss_of_rows(rows, params):
-            q = q_from_input_rows(params, rows)
-            return td_loss_of_q(
-                q, q_next, batch, discount, q_next_online, config.loss, config.huber_delta
-            )
-
-        # loss_of_rows never reads the dense kernel, so its (zero) gradient is dead code.
-        loss, (row_grads, head_grads) = jax.value_and_grad(loss_of_rows, argnums=(0, 1))(
-            rows, params
-        )
-        if lazy:
-            params, opt_state = optimizer.apply(
-                params,
-                opt_state,
-                batch.obs,
-                current,
-                row_grads,
-                head_grads,
-                enabled,
-                count,
-                phase,
-            )
-        else:
-            params, opt_state = optimizer.apply(
-                params, opt_state, batch.obs, row_grads, head_grads, enabled
-            )
-        return params, opt_state, loss
-
-    def q_values(params, opt_state, obs, count, phase):
-        """Every agent's Q-values ``[A, actions]`` at its observation, rows brought up to date."""
-        if not lazy:
-            return jax.vmap(network.apply)(params, obs)
-
-        def one(params, opt_state, obs):
-            rows = optimizer.read(params, opt_state, obs[None], count, phase).kernel
-            return q_from_input_rows(params, rows)[0]
-
-        return jax.vmap(one)(params, opt_state, obs)
-
-    def up_to_date(carry: Carry, count, phase=None) -> Carry:
-        """The carry with every row of the lazy layer current (a no-op for other optimisers)."""
-        if not lazy:
-            return carry
-        params, opt_state = jax.vmap(lambda p, s: optimizer.materialize(p, s, count, phase))(
-            carry.params, carry.opt_state
-        )
-        return carry.replace(params=params, opt_state=opt_state)
-
-    def sync_if(sync, carry: Carry, count, phase) -> Carry:
-        """Where ``sync`` (unbatched), bring the online network up to date and copy it."""
-
-        def synced():
-            current = up_to_date(carry, count, phase)
-            if config.target_tau == 1.0:
-                return current.params, current.opt_state, current.params
-            tau = config.target_tau
-            target = jax.tree.map(
-                lambda online, old: tau * online + (1.0 - tau) * old,
-                current.params,
-                carry.target_params,
-            )
-            return current.params, current.opt_state, target
-
-        params, opt_state, target = jax.lax.cond(
-            sync, synced, lambda: (carry.params, carry.opt_state, carry.target_params)
-        )
-        return carry.replace(params=params, opt_state=opt_state, target_params=target)
-
-    def env_step(carry: Carry, step_number: jax.Array, phase) -> tuple[Carry, dict]:
-        key, key_explore, key_random, key_env, key_sample = jax.random.split(
-            jax.random.wrap_key_data(carry.key), 5
-        )
-        count = learn_count(step_number, batch_size)
-        q = q_values(carry.params, carry.opt_state, carry.obs, count, phase)
-        action = epsilon_greedy(key_explore, key_random, q, epsilon(config, carry.global_step))
-        obs, env_state, reward, terminated, truncated, info = env.step(
-            key_env, carry.env_state, action, env_params
-        )
-        transition = replay.Transition(
-            obs=carry.obs,
-            action=action,
-            reward=reward.astype(jnp.float32),
-            next_obs=info["final_observation"],
-            terminated=jnp.broadcast_to(terminated, (num_agents,)),
-            episode_end=(
-                jnp.broadcast_to(terminated | truncated, (num_agents,)) if n_step > 1 else None
-            ),
-        )
-        carry = carry.replace(memory=replay.add(carry.memory, transition))
-        # Once the memory holds a batch every step learns (learn gates the first steps).
-        # In the steady phase the memory is long full: a static True compiles no gate.
-        can_learn = True if phase == "steady" else replay.can_sample(carry.memory, batch_size)
-        params, opt_state, loss = learn(carry, key_sample, can_learn, count, phase)
-        carry = carry.replace(
-            params=params,
-            opt_state=opt_state,
-            env_state=env_state,
-            obs=obs,
-            key=jax.random.key_data(key),
-            global_step=carry.global_step + 1,
-        )
-        if config.target_update_unit == "steps":
-            # step_number is unbatched under a vmap over seeds (see episode), so this is a
-            # real branch, not a select over every weight on every step.
-            sync = (step_number + 1) % config.target_update_every == 0
-            count_after = learn_count(step_number + 1, batch_size)
-            carry = sync_if(sync, carry, count_after, phase)
-        record = {
-            "episode_reward": reward,
-            "loss": jnp.where(can_learn, loss, 0.0),
-            "learned": jnp.asarray(can_learn, jnp.float32),
-        }
-        record.update({k: info[k] for k in INFO_SUMS if k in info})
-        if "uav_xy_m" in info:
-            record["final_uav_xy_m"] = info["uav_xy_m"]
-        return carry, record
-
-    def accumulate(loop, step_number, phase):
-        # Running sums in the carry: a fixed, sequential order of additions, so a chunked
-        # run reduces exactly like a single scan (a stacked jnp.sum may be reordered).
-        carry, sums = loop
-        carry, record = env_step(carry, step_number, phase)
-        sums = {k: (v if k == "final_uav_xy_m" else sums[k] + v) for k, v in record.items()}
-        return (carry, sums), None
-
-    def episode(carry: Carry, episode_number: jax.Array, phase):
-        _, record_shape = jax.eval_shape(
-            functools.partial(env_step, phase=phase), carry, episode_number
-        )
-        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record_shape)
-        length = config.steps_per_episode
-        step_numbers = episode_number * length + jnp.arange(length, dtype=jnp.int32)
-        step = functools.partial(accumulate, phase=phase)
-        (carry, sums), _ = jax.lax.scan(step, (carry, zeros), step_numbers)
-        learned = sums.pop("learned")
-        sums["loss"] = sums["loss"] / jnp.maximum(learned, 1.0)
-        sums["epsilon"] = epsilon(config, carry.global_step - 1)
-        if config.target_update_unit == "episodes":
-            # episode_number is the same for every seed (it is not part of the vmapped
-            # carry), so this stays a real branch under vmap: the dense copy runs only on
-            # sync episodes instead of a select over all weights every episode.
-            sync = (episode_number + 1) % config.target_update_every == 0
-            count_after = learn_count((episode_number + 1) * length, batch_size)
-            carry = sync_if(sync, carry, count_after, phase)
-        return carry.replace(episode=carry.episode + 1), sums
-
-    def run(
-        carry: Carry, num_episodes: int, first_episode=0, steady: bool = False
-    ) -> tuple[Carry, dict]:
-        """Play ``num_episodes`` episodes from ``carry``, whose episode count is ``first_episode``.
-
-        Pass ``first_episode`` unbatched (``in_axes=None`` under a vmap over seeds). The
-        returned carry has every parameter up to date (what a checkpoint stores), so a
-        run is defined in chunks: :func:`make_train` scans over the same chunks.
-        ``steady`` (static) compiles the lazy optimiser's steady phase alone; pass
-        :func:`steady_chunk` of the chunk (the result is the same, the code faster).
-        """
-        first = jnp.asarray(first_episode, jnp.int32)
-        numbers = first + jnp.arange(num_episodes, dtype=jnp.int32)
-        if steady or not lazy:
-            body = functools.partial(episode, phase="steady" if steady else None)
-        else:
-            # Each episode runs the code of its optimiser phase: one carry-sized branch
-            # per episode instead of branches over the whole kernel on every step.
-            def body(carry, number):
-                length = config.steps_per_episode
-                span = optimizer.span_phase(
-                    learn_count(number * length, batch_size),
-                    learn_count((number + 1) * length, batch_size),
-                )
-                phases = [functools.partial(episode, phase=p) for p in PHASES]
-                return jax.lax.switch(span, phases, carry, number)
-
-        carry, metrics = jax.lax.scan(body, carry, numbers)
-        end = (first + num_episodes) * config.steps_per_episode
-        final_phase = "steady" if steady else None
-        return up_to_date(carry, learn_count(end, batch_size), final_phase), metrics
-
-    return init, run
+    learner = make_learner(config, env, env_params, network)
+    return functools.partial(init_carry, learner), functools.partial(run_chunk, learner)
 
 
 def steady_chunk(config: DQNConfig, first_episode) -> bool:
@@ -475,10 +386,9 @@ def steady_chunk(config: DQNConfig, first_episode) -> bool:
     bias-corrected phases (:meth:`train.lazy_adam.LazyAdam.is_steady`); works on
     Python ints and on traced values.
     """
-    if config.optimizer != "adam" or config.env.obs_mode != "index":
-        return False
+    optimizer = optimizers.for_trainer(config, None, one_hot=config.env.obs_mode == "index")
     count = learn_count(jnp.asarray(first_episode) * config.steps_per_episode, config.batch_size)
-    return LazyAdam(config.learning_rate).is_steady(count)
+    return optimizer.is_steady(count)
 
 
 def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Array], tuple]:
@@ -488,12 +398,7 @@ def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Ar
     for several seeds. The key passed in is the only source of randomness.
     """
     init, run = make_chunk(config, env, env_params)
-    chunk = min(config.chunk_episodes, config.num_episodes)
-    if config.num_episodes % chunk:
-        raise ValueError(
-            f"chunk_episodes={config.chunk_episodes} is out of range: allowed a divisor of "
-            f"num_episodes={config.num_episodes}"
-        )
+    chunk = chunk_size(config)
 
     def train(key: jax.Array):
         def one_chunk(carry, first):
@@ -522,21 +427,7 @@ def with_adam_count(carry: Carry, count: int) -> Carry:
     running the steps before it: call it on a carry returned by a chunk (every lazy row
     is current then), and continue at an episode whose :func:`learn_count` is ``count``.
     """
-    is_adam = lambda s: isinstance(s, optax.ScaleByAdamState)  # noqa: E731
-
-    def set_count(state):
-        if is_adam(state):
-            return state._replace(count=jnp.full_like(state.count, count))
-        return state
-
-    state = carry.opt_state
-    if isinstance(state, LazyAdamState):
-        head = jax.tree.map(set_count, state.head, is_leaf=is_adam)
-        rows = state.rows._replace(last=jnp.full_like(state.rows.last, count))
-        state = LazyAdamState(jnp.full_like(state.count, count), rows, head)
-    else:
-        state = jax.tree.map(set_count, state, is_leaf=is_adam)
-    return carry.replace(opt_state=state)
+    return carry.replace(opt_state=optimizers.with_adam_count(carry.opt_state, count))
 
 
 def seed_keys(base_seed: int, num_seeds: int) -> jax.Array:

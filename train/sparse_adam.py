@@ -22,6 +22,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from train.lazy_adam import adam_step, gated
+from train.rows import sum_duplicate_rows
+
 
 class SparseAdamState(NamedTuple):
     count: jax.Array  # [] int32, steps applied
@@ -53,26 +56,15 @@ class SparseAdam(NamedTuple):
           enabled: scalar bool; False leaves everything as it was (no count increment).
         """
         count = state.count + enabled.astype(jnp.int32)
-        t = count.astype(jnp.float32)
-        correction1, correction2 = 1.0 - self.b1**t, 1.0 - self.b2**t
 
         def adam(p, g, m, v):
-            m = self.b1 * m + (1.0 - self.b1) * g
-            v = self.b2 * v + (1.0 - self.b2) * g * g
-            p = p - self.learning_rate * (m / correction1) / (jnp.sqrt(v / correction2) + self.eps)
-            return p, m, v
-
-        def gated(new, old):
-            return jax.tree.map(lambda n, o: jnp.where(enabled, n, o), new, old)
+            return adam_step(p, g, m, v, count, self.learning_rate, self.b1, self.b2, self.eps)
 
         kernel = params["params"]["input"]["kernel"]
         mu_k, nu_k = state.mu["params"]["input"]["kernel"], state.nu["params"]["input"]["kernel"]
-        same = (rows[:, None] == rows[None, :]).astype(row_grads.dtype)
-        # A row drawn twice gets its summed gradient, both times. The precision is pinned so
-        # that a GPU does not round the gradients to TF32 (the CPU ignores it: same bits).
-        summed = jnp.matmul(same, row_grads, precision=jax.lax.Precision.HIGHEST)
+        summed = sum_duplicate_rows(rows, row_grads)
         old_rows = (kernel[rows], mu_k[rows], nu_k[rows])
-        new_rows = gated(adam(*old_rows[:1], summed, *old_rows[1:]), old_rows)
+        new_rows = gated(enabled, adam(*old_rows[:1], summed, *old_rows[1:]), old_rows)
         kernel, mu_k, nu_k = (
             full.at[rows].set(r) for full, r in zip((kernel, mu_k, nu_k), new_rows, strict=True)
         )
@@ -81,7 +73,7 @@ class SparseAdam(NamedTuple):
         def dense_leaf(path, p, g, m, v):
             if _is_one_hot_kernel(path):
                 return p, m, v
-            return gated(adam(p, g, m, v), (p, m, v))
+            return gated(enabled, adam(p, g, m, v), (p, m, v))
 
         out = jax.tree_util.tree_map_with_path(dense_leaf, params, head_grads, state.mu, state.nu)
         is_triple = lambda x: isinstance(x, tuple)  # noqa: E731

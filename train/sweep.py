@@ -40,7 +40,7 @@ from train import io, rundir, signals
 from train.config import OPTIMIZERS, PRESETS, check_seeds, preset
 from train.errors import fail, file_errors_as_one_line
 from train.evaluate import EVALUATION_SEED, rollout
-from train.learner import make_chunk, seed_keys
+from train.learner import make_chunk, make_env, seed_keys
 from train.references import reference_values
 
 #: Axes whose values go into EnvParams (vmapped) or into the EnvConfig shapes (looped).
@@ -97,10 +97,7 @@ def build_points(args) -> list[Point]:
         else:
             physical[args.axis] = float(value)
         config = preset(args.preset, env_overrides=env_overrides, **overrides)
-        env = jaxuav.UAVEnv(config.env)
-        params = env.default_params(
-            jax.random.key(config.users_seed), num_antennas=config.num_antennas, **physical
-        )
+        _, params = make_env(config, **physical)
         points.append(Point(float(value), config, params))
     return points
 
@@ -125,10 +122,11 @@ def train_and_play(points: list[Point], num_seeds: int, base_seed: int) -> np.nd
         groups.setdefault(_shape_key(point.config), []).append(i)
     for indices in groups.values():
         config = points[indices[0]].config
-        env = jaxuav.UAVEnv(config.env)
+        env, _ = make_env(config)
+        train_env, _ = make_env(config, training=True)  # exploring starts, if asked
 
-        def one(key, play_key, env_params, config=config, env=env):
-            init, run = make_chunk(config, env, env_params)
+        def one(key, play_key, env_params, config=config, env=env, train_env=train_env):
+            init, run = make_chunk(config, train_env, env_params)
             carry, _ = run(init(key), config.num_episodes)
             team, _, _ = rollout(config, env, env_params, carry.params, play_key)
             return team.mean()

@@ -1,0 +1,74 @@
+"""SHA-256 of every leaf of short runs' training state and metrics: a refactor's bit check.
+
+    PJRT_NPROC=1 python bench/bit_hashes.py > before.json   # on the old code
+    PJRT_NPROC=1 python bench/bit_hashes.py --check before.json
+
+Each case is one ``python -m train.dqn`` run on one process (``--devices 1``). ``paper``
+runs 10 episodes of the paper preset: 20 000 steps, past Adam step 18 013 where the lazy
+optimiser enters its steady phase. The quick cases cover every optimiser, observation
+mode and learner option path. The hashes hold for one backend and JAX version.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+COMMON = ["--seeds", "1", "--devices", "1", "--no-reference", "--no-plot", "--no-progress"]
+QUICK = ["--preset", "quick", "--episodes", "6", "--chunk-episodes", "3"]
+CASES = {
+    "paper": ["--preset", "paper", "--episodes", "10", "--chunk-episodes", "5"],
+    "quick": QUICK,
+    "quick_sparse_adam": [*QUICK, "--optimizer", "sparse_adam"],
+    "quick_adam_dense": [*QUICK, "--optimizer", "adam_dense"],
+    "quick_options": [*QUICK, "--double-dqn", "--n-step", "3", "--loss", "huber"]
+    + ["--target-update-unit", "steps", "--target-update-every", "50", "--target-tau", "0.5"],
+    "tuned_features": ["--preset", "tuned", "--episodes", "4", "--chunk-episodes", "2"]
+    + ["--episode-length", "100"],
+}
+
+
+def leaf_hashes(path: Path) -> dict[str, str]:
+    with np.load(path) as arrays:
+        return {k: hashlib.sha256(arrays[k].tobytes()).hexdigest()[:16] for k in arrays.files}
+
+
+def run_case(name: str, out: Path) -> dict[str, str]:
+    from train import dqn
+
+    with contextlib.redirect_stdout(sys.stderr):  # stdout carries the hashes alone
+        dqn.main([*CASES[name], *COMMON, "--out", str(out), "--name", name])
+    hashes = {f"metrics{k}": v for k, v in leaf_hashes(out / name / "metrics.npz").items()}
+    hashes.update(leaf_hashes(out / name / "checkpoint.npz"))
+    return hashes
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
+    p.add_argument("--check", type=Path, help="compare with the hashes in this JSON file")
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory() as out:
+        hashes = {name: run_case(name, Path(out)) for name in args.cases}
+    if args.check is None:
+        print(json.dumps(hashes, indent=1, sort_keys=True))
+        return 0
+    expected = json.loads(args.check.read_text())
+    differ = {
+        name: sorted(k for k in hashes[name] if hashes[name][k] != expected[name].get(k))
+        for name in args.cases
+    }
+    for name, keys in differ.items():
+        print(f"{name}: {'identical' if not keys else f'{len(keys)} leaves differ: {keys[:4]}'}")
+    return 1 if any(differ.values()) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""Command-line flags generated from the config dataclasses: every field has one.
+
+Each field of :class:`jaxuav.EnvConfig` and :class:`train.config.DQNConfig` becomes
+``--field-name`` (dest: the field's name), with the field's type, its choices where the
+config validates against a tuple, and the first sentence of its docstring entry as help.
+Booleans get ``--field`` / ``--no-field``. A few fields keep the short flags the paper's
+readers know as aliases (``--uavs``, ``--antennas``, ``--episodes``, …). Flags left out
+stay ``None``: the preset's value holds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import re
+
+import jaxuav
+from jaxuav import config as env_config
+from train import config as dqn_config
+
+ALIASES = {
+    "num_uavs": "--uavs",
+    "num_users": "--users",
+    "num_pilots": "--pilots",
+    "num_power_levels": "--levels",
+    "lattice_spacing_m": "--lattice-spacing",
+    "num_antennas": "--antennas",
+    "num_episodes": "--episodes",
+}
+CHOICES = {
+    "mu_mode": env_config.MU_MODES,
+    "beta_convention": env_config.BETA_CONVENTIONS,
+    "pilot_power": env_config.PILOT_POWER_MODES,
+    "reward_mode": env_config.REWARD_MODES,
+    "obs_mode": env_config.OBS_MODES,
+    "power_action_scope": env_config.POWER_ACTION_SCOPES,
+    "start": env_config.START_MODES,
+    "eps_schedule": dqn_config.EPS_SCHEDULES,
+    "target_update_unit": dqn_config.TARGET_UPDATE_UNITS,
+    "optimizer": dqn_config.OPTIMIZERS,
+    "loss": dqn_config.LOSSES,
+}
+TYPES = {"int": int, "float": float, "str": str}
+
+
+def field_docs(cls) -> dict[str, str]:
+    """``{field: first sentence}`` from the ``Attributes:`` sections of ``cls``'s docstring."""
+    docs: dict[str, str] = {}
+    entry = re.compile(r"^ {6}([a-z_][a-z0-9_, ]*): (.*)$")
+    names: list[str] = []
+    for line in (cls.__doc__ or "").splitlines():
+        match = entry.match(line)
+        if match:
+            names = [n.strip() for n in match.group(1).split(",")]
+            for name in names:
+                docs[name] = match.group(2).strip()
+        elif line.startswith(" " * 8) and names:
+            for name in names:
+                docs[name] += " " + line.strip()
+        else:
+            names = []
+    first = {k: re.split(r"\.\s+(?=[A-Z])", v)[0].rstrip(".") for k, v in docs.items()}
+    return {k: v.replace("%", "%%") for k, v in first.items()}
+
+
+def config_fields(cls) -> list[dataclasses.Field]:
+    """The fields of ``cls`` that a flag sets (the nested ``env`` is set field by field)."""
+    return [f for f in dataclasses.fields(cls) if f.name != "env"]
+
+
+def _add(group, field: dataclasses.Field, docs: dict[str, str]) -> None:
+    names = ["--" + field.name.replace("_", "-")]
+    if field.name in ALIASES:
+        names.append(ALIASES[field.name])
+    kwargs = {"dest": field.name, "default": None, "help": docs.get(field.name)}
+    if field.type == "bool":
+        group.add_argument(*names, action=argparse.BooleanOptionalAction, **kwargs)
+        return
+    kwargs["type"] = TYPES[field.type]
+    if field.name in CHOICES:
+        kwargs["choices"] = list(CHOICES[field.name])
+    group.add_argument(*names, **kwargs)
+
+
+def add_config_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per config field, in two groups: the environment and the learner."""
+    for cls, title in ((jaxuav.EnvConfig, "environment"), (dqn_config.DQNConfig, "learner")):
+        group = parser.add_argument_group(f"{title} ({cls.__name__} fields; default: the preset)")
+        docs = field_docs(cls)
+        for field in config_fields(cls):
+            _add(group, field, docs)
+
+
+def overrides(args) -> tuple[dict, dict]:
+    """``(env fields, run fields)`` that the flags set."""
+
+    def given(cls):
+        return {
+            f.name: getattr(args, f.name)
+            for f in config_fields(cls)
+            if getattr(args, f.name) is not None
+        }
+
+    return given(jaxuav.EnvConfig), given(dqn_config.DQNConfig)

@@ -1,0 +1,274 @@
+"""The trainer's view of an optimiser: one small interface over dense, sparse and lazy Adam.
+
+The learner (:mod:`train.learner`) holds one of these and never asks which. Each works on
+**one agent** (the learner vmaps it) and has:
+
+* ``phases``: the static phases a chunk can be compiled for (``(None,)`` but for the lazy
+  optimiser) and ``span_phase(first, end)``, the index into them of the Adam steps
+  ``[first, end)``; ``is_steady(count)``, whether a chunk from ``count`` on may be compiled
+  for the steady phase alone;
+* ``init(params) -> state``;
+* ``q_values(params, state, obs, count, phase)``: Q ``[actions]`` at one observation, as
+  the current parameters give it (the lazy optimiser brings the row up to date);
+* ``learn(params, target_params, state, batch, discount, enabled, count, phase)`` →
+  ``(params, state, loss)``: one step on the TD loss, a no-op where ``enabled`` is False;
+* ``up_to_date(params, state, count, phase)`` → ``(params, state)`` with every parameter
+  current (what a target sync or a checkpoint hands out).
+
+``count`` is the Adam step count before the step, unbatched under a vmap over seeds;
+``phase`` is static. The TD loss is built once, by :class:`TDLoss`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from train import replay
+from train.lazy_adam import PHASES, LazyAdam, LazyAdamState, gated
+from train.network import q_from_input_rows
+from train.sparse_adam import SparseAdam
+
+
+def td_target(batch: replay.Transition, q_next_target, discount, q_next_online=None):
+    """``r + γ (1 - terminated) V(s')`` per sample ``[B]``.
+
+    ``V(s') = max_a' Q_target(s', a')``, or with ``q_next_online`` (Double DQN)
+    ``Q_target(s', argmax_a' Q_online(s', a'))``. ``discount`` is γ, or ``[B]`` of
+    ``γ^m`` for n-step returns (:func:`train.replay.sample_n_step`).
+    """
+    if q_next_online is None:
+        next_value = jnp.max(q_next_target, axis=1)
+    else:
+        best = jnp.argmax(q_next_online, axis=1)
+        next_value = jnp.take_along_axis(q_next_target, best[:, None], axis=1)[:, 0]
+    not_terminal = 1.0 - batch.terminated.astype(q_next_target.dtype)
+    return batch.reward + discount * not_terminal * next_value
+
+
+def td_loss_of_q(
+    q,
+    q_next_target,
+    batch: replay.Transition,
+    discount,
+    q_next_online=None,
+    loss: str = "squared",
+    huber_delta: float = 1.0,
+) -> jax.Array:
+    """Mean TD loss of ``q [B, actions]`` against :func:`td_target`.
+
+    ``loss="squared"``: ``mean (Q(s, a) - y)^2`` (the paper's); ``"huber"``:
+    ``mean optax.huber_loss(Q(s, a), y, huber_delta)``.
+    """
+    q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=1)[:, 0]
+    target = jax.lax.stop_gradient(td_target(batch, q_next_target, discount, q_next_online))
+    if loss == "huber":
+        return jnp.mean(optax.losses.huber_loss(q_taken, target, delta=huber_delta))
+    return jnp.mean((q_taken - target) ** 2)
+
+
+@dataclasses.dataclass(frozen=True)
+class TDLoss:
+    """The config's TD loss for one agent's network: the one wrapper every optimiser uses."""
+
+    network: Any
+    double_dqn: bool = False
+    loss: str = "squared"
+    huber_delta: float = 1.0
+
+    def next_q(self, target_params, batch, online_next):
+        """``(Q_target(s'), Q_online(s') or None)``; ``online_next()`` computes the latter."""
+        q_next = self.network.apply(target_params, batch.next_obs)
+        return q_next, (online_next() if self.double_dqn else None)
+
+    def of_q(self, q, q_next, q_next_online, batch, discount):
+        return td_loss_of_q(q, q_next, batch, discount, q_next_online, self.loss, self.huber_delta)
+
+    def of_params(self, params, target_params, batch, discount):
+        """The loss as a function of every online parameter (the dense gradient's)."""
+        online = lambda: self.network.apply(params, batch.next_obs)  # noqa: E731
+        q_next, q_next_online = self.next_q(target_params, batch, online)
+        return self.of_q(
+            self.network.apply(params, batch.obs), q_next, q_next_online, batch, discount
+        )
+
+
+class _SinglePhase:
+    """An optimiser with one phase: every chunk compiles the same code."""
+
+    phases = (None,)
+
+    def span_phase(self, first_count, end_count):
+        return 0
+
+    def is_steady(self, count) -> bool:
+        return False
+
+
+@dataclasses.dataclass(frozen=True)
+class DenseAdam(_SinglePhase):
+    """``optax`` Adam over the dense gradient of every weight (``adam_dense``, features)."""
+
+    tx: Any
+    loss: TDLoss
+
+    def init(self, params):
+        return self.tx.init(params)
+
+    def q_values(self, params, state, obs, count, phase):
+        return self.loss.network.apply(params, obs)
+
+    def learn(self, params, target_params, state, batch, discount, enabled, count, phase):
+        loss, grads = jax.value_and_grad(self.loss.of_params)(
+            params, target_params, batch, discount
+        )
+        updates, new_state = self.tx.update(grads, state, params)
+        # Before the memory holds a batch the step is computed and discarded: under vmap
+        # over seeds a cond would become this select anyway.
+        new_params = gated(enabled, optax.apply_updates(params, updates), params)
+        return new_params, gated(enabled, new_state, state), loss
+
+    def up_to_date(self, params, state, count, phase):
+        return params, state
+
+
+def _row_loss_and_grads(loss: TDLoss, params, target_params, rows, next_rows, batch, discount):
+    """The TD loss and its gradients with respect to the gathered rows and the head.
+
+    ``next_rows()`` gives the online rows at ``s'`` (Double DQN). The loss never reads
+    the dense kernel, so its (zero) gradient is dead code.
+    """
+    online = lambda: q_from_input_rows(params, next_rows())  # noqa: E731
+    q_next, q_next_online = loss.next_q(target_params, batch, online)
+
+    def loss_of_rows(rows, params):
+        return loss.of_q(q_from_input_rows(params, rows), q_next, q_next_online, batch, discount)
+
+    value, (row_grads, head_grads) = jax.value_and_grad(loss_of_rows, argnums=(0, 1))(rows, params)
+    return value, row_grads, head_grads
+
+
+@dataclasses.dataclass(frozen=True)
+class SparseRows(_SinglePhase):
+    """``sparse_adam``: Adam on the minibatch's rows of the one-hot layer only (opt-in)."""
+
+    opt: SparseAdam
+    loss: TDLoss
+
+    def init(self, params):
+        return self.opt.init(params)
+
+    def q_values(self, params, state, obs, count, phase):
+        return self.loss.network.apply(params, obs)
+
+    def learn(self, params, target_params, state, batch, discount, enabled, count, phase):
+        kernel = params["params"]["input"]["kernel"]
+        loss, row_grads, head_grads = _row_loss_and_grads(
+            self.loss,
+            params,
+            target_params,
+            kernel[batch.obs],
+            lambda: kernel[batch.next_obs],
+            batch,
+            discount,
+        )
+        params, state = self.opt.apply(params, state, batch.obs, row_grads, head_grads, enabled)
+        return params, state, loss
+
+    def up_to_date(self, params, state, count, phase):
+        return params, state
+
+
+@dataclasses.dataclass(frozen=True)
+class LazyRows:
+    """The paper's Adam, exact and lazy on the one-hot layer (:mod:`train.lazy_adam`)."""
+
+    opt: LazyAdam
+    loss: TDLoss
+    phases = PHASES
+
+    def span_phase(self, first_count, end_count):
+        return self.opt.span_phase(first_count, end_count)
+
+    def is_steady(self, count):
+        return self.opt.is_steady(count)
+
+    def init(self, params):
+        return self.opt.init(params)
+
+    def q_values(self, params, state, obs, count, phase):
+        rows = self.opt.read(params, state, obs[None], count, phase).kernel
+        return q_from_input_rows(params, rows)[0]
+
+    def learn(self, params, target_params, state, batch, discount, enabled, count, phase):
+        if phase == "dense":
+            # The dense phase is optax's Adam on the dense gradient, as adam_dense.
+            loss, grads = jax.value_and_grad(self.loss.of_params)(
+                params, target_params, batch, discount
+            )
+            kernel_grad = grads["params"]["input"]["kernel"]
+            params, state = self.opt.apply(
+                params, state, batch.obs, None, None, grads, enabled, count, phase, kernel_grad
+            )
+            return params, state, loss
+        current = self.opt.read(params, state, batch.obs, count, phase)
+        next_rows = lambda: self.opt.read(params, state, batch.next_obs, count, phase).kernel  # noqa: E731
+        loss, row_grads, head_grads = _row_loss_and_grads(
+            self.loss, params, target_params, current.kernel, next_rows, batch, discount
+        )
+        params, state = self.opt.apply(
+            params, state, batch.obs, current, row_grads, head_grads, enabled, count, phase
+        )
+        return params, state, loss
+
+    def up_to_date(self, params, state, count, phase):
+        return self.opt.materialize(params, state, count, phase)
+
+
+def make_optimizer(config, one_hot: bool):
+    """The optimiser a config names (``optax`` or :mod:`train.lazy_adam`'s own), unwrapped.
+
+    ``"adam"`` is the paper's Adam: lazy and exact (:class:`train.lazy_adam.LazyAdam`)
+    on a one-hot input layer, ``optax.adam`` on a feature input (every weight has a
+    gradient there). ``"adam_dense"`` is ``optax.adam`` everywhere, the reference.
+    """
+    if config.optimizer == "sparse_adam":
+        return SparseAdam(config.learning_rate)
+    if config.optimizer == "adam" and one_hot:
+        return LazyAdam(config.learning_rate)
+    return optax.adam(config.learning_rate)
+
+
+def for_trainer(config, network, one_hot: bool):
+    """The trainer's optimiser (this module's interface) for ``network``'s TD loss."""
+    loss = TDLoss(network, config.double_dqn, config.loss, config.huber_delta)
+    opt = make_optimizer(config, one_hot)
+    if isinstance(opt, LazyAdam):
+        return LazyRows(opt, loss)
+    if isinstance(opt, SparseAdam):
+        return SparseRows(opt, loss)
+    return DenseAdam(opt, loss)
+
+
+def with_adam_count(opt_state, count: int):
+    """An optimiser state (any of this module's) with every Adam step count set to ``count``.
+
+    Moments and weights are kept; for benchmarks and tests of a later phase (see
+    :func:`train.learner.with_adam_count`).
+    """
+    is_adam = lambda s: isinstance(s, optax.ScaleByAdamState)  # noqa: E731
+
+    def set_count(state):
+        if is_adam(state):
+            return state._replace(count=jnp.full_like(state.count, count))
+        return state
+
+    if isinstance(opt_state, LazyAdamState):
+        head = jax.tree.map(set_count, opt_state.head, is_leaf=is_adam)
+        rows = opt_state.rows._replace(last=jnp.full_like(opt_state.rows.last, count))
+        return LazyAdamState(jnp.full_like(opt_state.count, count), rows, head)
+    return jax.tree.map(set_count, opt_state, is_leaf=is_adam)
