@@ -1,10 +1,28 @@
 """Shared fixtures: float32/float64 switching and the docs/model.md §7 reference geometry."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
-import jax
-import pytest
-from hypothesis import settings
+# One compilation cache for the whole suite, its subprocesses included: many tests compile
+# the same tiny programs, and a cached executable computes the same bits. A fresh
+# directory per session, removed at its end, so nothing stale is ever read.
+_CACHE = tempfile.mkdtemp(prefix="jaxuav-test-cache-")
+atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+os.environ.update(
+    JAX_COMPILATION_CACHE_DIR=_CACHE,
+    JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+    JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+)
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 try:  # the [figures] extra; the tests that draw skip without it
     import matplotlib

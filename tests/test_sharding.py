@@ -37,7 +37,7 @@ TWO_DEVICES = textwrap.dedent(
 
     out = sys.argv[1]
     assert jax.device_count() == 2, jax.devices()
-    cfg = preset("tiny", num_episodes=6, chunk_episodes=3)
+    cfg = preset("tiny", num_episodes=4, chunk_episodes=2, env_overrides={"episode_length": 20})
     mesh = sharding.seed_mesh("all")
     report = {}
     for seeds in (4, 2):  # two seeds per device, then one
@@ -89,7 +89,8 @@ def _free_port() -> int:
 
 def test_two_processes_write_one_run_with_the_single_process_numbers(tmp_path):
     common = [sys.executable, "-m", "train.dqn", "--preset", "tiny", "--seeds", "2"]
-    common += ["--episodes", "6", "--chunk-episodes", "3", "--out", str(tmp_path)]
+    common += ["--episodes", "4", "--chunk-episodes", "2", "--episode-length", "20"]
+    common += ["--no-reference", "--out", str(tmp_path)]
     common += ["--no-plot", "--no-progress"]
     address = f"127.0.0.1:{_free_port()}"
     procs = [
@@ -168,7 +169,8 @@ def test_worker_count_is_the_largest_divisor_of_the_seeds_that_fits_the_cores():
 @pytest.mark.skipif(sharding.cores() < 2, reason="needs two cores")
 def test_default_run_uses_a_worker_per_core_with_one_workers_numbers(tmp_path):
     common = [sys.executable, "-m", "train.dqn", "--preset", "tiny", "--seeds", "2"]
-    common += ["--episodes", "6", "--chunk-episodes", "3", "--out", str(tmp_path)]
+    common += ["--episodes", "4", "--chunk-episodes", "2", "--episode-length", "20"]
+    common += ["--out", str(tmp_path)]
     common += ["--no-plot", "--no-progress", "--no-reference"]
     env = _env()
     env.pop("JAX_PLATFORMS")

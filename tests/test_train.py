@@ -214,8 +214,11 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path, capsys):
 
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):
-    argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "60", "--chunk-episodes", "3"]
-    argv += ["--episode-length", "400", "--no-plot", "--out", str(tmp_path)]
+    # The fewest steps that still kill mid-chunk: chunks of 2 x 300 steps, killed after
+    # the second. One process (--devices 1), so that SIGKILL leaves no worker behind.
+    argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "20", "--chunk-episodes", "2"]
+    argv += ["--episode-length", "300", "--no-plot", "--no-reference", "--devices", "1"]
+    argv += ["--out", str(tmp_path)]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
         [sys.executable, "-m", "train.dqn", *argv, "--name", "killed"],
@@ -233,12 +236,12 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
                 done = json.loads(manifest.read_text()).get("episodes_done", 0)
             except json.JSONDecodeError:
                 done = 0
-            if done >= 6:
+            if done >= 4:
                 break
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert 6 <= done < 60, f"the run was not killed mid-way (episodes_done={done})"
+    assert 4 <= done < 20, f"the run was not killed mid-way (episodes_done={done})"
     cli.main(["--resume", str(tmp_path / "killed"), "--no-plot", "--no-progress"])
     cli.main([*argv, "--name", "straight", "--no-progress"])
     killed = np.load(tmp_path / "killed" / "metrics.npz")
