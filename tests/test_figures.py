@@ -40,3 +40,19 @@ def test_several_runs_pool_their_seeds_over_their_common_episodes(tmp_path):
     assert out.stat().st_size > 10_000
     figure1.main([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "g.png")])
     assert (tmp_path / "g.png").exists()
+
+
+def test_headline_reads_the_average_and_the_first_episodes(tmp_path):
+    from figures import headline
+
+    _fake_run(tmp_path / "a", 1, 30, 0)
+    team = io.load_npz(tmp_path / "a" / "metrics.npz")["team_reward"]
+    relaxed = float(team[0, 10:15].mean()) / 10  # per step; episode_length is 10
+    bench = {"relaxed_interference_free_per_step": relaxed, "exact_lattice_per_step": None}
+    (tmp_path / "a" / "benchmarks.json").write_text(json.dumps(bench))
+    out = headline.headline(tmp_path / "a", window=5)
+    np.testing.assert_allclose(out["final_average_per_step"][0], team[0, -5:].mean() / 10)
+    averages = np.convolve(team[0], np.ones(5) / 5, mode="valid") / 10 / relaxed
+    first = int(np.argmax(averages >= 0.9)) + 5
+    assert out["first_episode_at_90_percent_of_relaxed"] == [first]
+    assert out["final_fraction_of_relaxed"][0] == pytest.approx(averages[-1])
