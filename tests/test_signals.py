@@ -13,7 +13,17 @@ import pytest
 from train import dqn
 
 REPO = Path(__file__).resolve().parents[1]
-ARGV = ["--preset", "tiny", "--episodes", "40", "--chunk-episodes", "1", "--episode-length", "100"]
+# Long enough that the signal always arrives before the end (it is sent after chunk 1).
+ARGV = [
+    "--preset",
+    "tiny",
+    "--episodes",
+    "4000",
+    "--chunk-episodes",
+    "1",
+    "--episode-length",
+    "100",
+]
 ARGV += ["--no-reference", "--no-plot", "--no-progress"]
 
 
@@ -69,6 +79,6 @@ def test_sigterm_stops_every_worker_and_keeps_the_last_chunk(tmp_path):
     stopped(process, signal.SIGTERM)
     time.sleep(0.5)
     done = int(np.load(tmp_path / "r" / "checkpoint.npz")[".episode"].ravel()[0])
-    assert 1 <= done < 40
+    assert 1 <= done < 4000
     metrics = np.load(tmp_path / "r" / "metrics.npz")
     assert metrics["team_reward"].shape[1] >= done

@@ -3,6 +3,11 @@
 
 from __future__ import annotations
 
+if __name__ == "__main__":  # before JAX starts any thread, so that every thread inherits it
+    from train import signals as _signals
+
+    _signals.install(lambda done: "stopped before the run started: nothing was written")
+
 import argparse
 import json
 import os
@@ -293,7 +298,10 @@ def _checked(args, given: set[str], mesh):
     check_seeds(args.seeds, args.seed)
     config = config_from_args(args)
     name = args.name or f"{args.preset}-s{args.seeds}-{time.strftime('%Y%m%d-%H%M%S')}"
-    run_dir = rundir.check(args.out, name, rundir.RUN, args.overwrite)
+    if sharding.is_writer():  # the other processes write nothing (and start later)
+        run_dir = rundir.check(args.out, name, rundir.RUN, args.overwrite)
+    else:
+        run_dir = Path(args.out) / name
     driver.check_run(config, args.seeds, mesh)
     return config, run_dir
 
@@ -388,5 +396,4 @@ def _main(args, given: set[str], t0) -> dict:
 
 
 if __name__ == "__main__":
-    signals.install(lambda done: "stopped before the run started: nothing was written")
     main()

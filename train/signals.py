@@ -23,7 +23,7 @@ import threading
 from collections.abc import Callable
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
-_lock = threading.Lock()
+_lock = threading.RLock()
 _state = {"installed": False, "deferred": 0, "pending": None, "episodes_done": 0}
 _children: list = []
 _message: list[Callable[[int], str | None]] = [lambda done: None]
@@ -39,6 +39,10 @@ def install(message: Callable[[int], str | None]) -> None:
     if _state["installed"]:
         return
     _state["installed"] = True
+    # A thread started before this call (an import may start some) can still receive
+    # the signal: Python then runs this handler in the main thread, at its next bytecode.
+    for signum in _SIGNALS:
+        signal.signal(signum, lambda signum, frame: _arrived(signum))
     signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
     threading.Thread(target=_wait, name="jaxuav-signals", daemon=True).start()
 
@@ -75,24 +79,31 @@ def deferred():
 
 def _wait() -> None:
     while True:
-        signum = signal.sigwait(_SIGNALS)
-        with _lock:
-            if _state["deferred"]:
-                _state["pending"] = signum
-                continue
-        _stop(signum)
+        _arrived(signal.sigwait(_SIGNALS))
+
+
+def _arrived(signum: int) -> None:
+    with _lock:
+        if _state["deferred"]:
+            _state["pending"] = signum
+            return
+    _stop(signum)
 
 
 def _stop(signum: int) -> None:
+    line = _message[0](_state["episodes_done"])
+    if line:
+        sys.stderr.write(f"{signal.Signals(signum).name}: {line}\n")
+    sys.stderr.flush()
+    # The main thread runs on until the exit: what it says about the workers it loses
+    # (a failed collective) is noise, so stderr goes quiet from here.
+    with contextlib.suppress(OSError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
     for process in _children:
         with contextlib.suppress(OSError):
             process.terminate()
     for process in _children:
         with contextlib.suppress(Exception):
             process.wait(timeout=10)
-    line = _message[0](_state["episodes_done"])
-    if line:
-        name = signal.Signals(signum).name
-        sys.stderr.write(f"{name}: {line}\n")
-        sys.stderr.flush()
     os._exit(128 + signum)
