@@ -23,7 +23,7 @@ matplotlib.use("agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from train import io  # noqa: E402
+from train import io, metrics_log  # noqa: E402
 from train.errors import fail, file_errors_as_one_line  # noqa: E402
 
 
@@ -37,7 +37,7 @@ def moving_average(x: np.ndarray, window: int) -> np.ndarray:
 
 def load_runs(run_dirs) -> dict:
     """The runs' metrics with their seeds side by side, cut to the episodes all of them hold."""
-    runs = [io.load_npz(Path(d) / "metrics.npz") for d in run_dirs]
+    runs = [metrics_log.read(Path(d)) for d in run_dirs]
     keys = set.intersection(*(set(m) for m in runs))
     episodes = min(m["episode_reward"].shape[1] for m in runs)
     return {k: np.concatenate([m[k][:, :episodes] for m in runs]) for k in keys}
@@ -115,7 +115,7 @@ def main(argv=None):
     try:
         manifests = [io.load_manifest(d) for d in args.run_dir]
         for d in args.run_dir:
-            io.load_npz(d / "metrics.npz")
+            metrics_log.read(d)
         length = manifests[0]["config"].get("env", {}).get("episode_length")
         if not isinstance(length, int) or length < 1:
             raise io.RunFileError(f"{args.run_dir[0] / 'manifest.json'} has no episode_length")

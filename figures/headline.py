@@ -2,7 +2,7 @@
 
     python -m figures.headline results/paper > results/paper/headline.json
 
-From ``metrics.npz`` and ``benchmarks.json`` only. Per seed: the final 50-episode average
+From the run's metrics files and ``benchmarks.json`` only. Per seed: the final 50-episode average
 of the team reward as a fraction of the relaxed and the exact optimum (the paper's
 measure), the best such average, and the first episode at which it reaches 50, 60, 90
 and 95 % of the relaxed optimum (``null``: never).
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train import io
+from train import io, metrics_log
 from train.errors import fail
 
 THRESHOLDS = (0.5, 0.6, 0.9, 0.95)
@@ -36,7 +36,7 @@ def headline(run_dir: Path, window: int = 50) -> dict:
     manifest = io.load_manifest(run_dir)
     length = manifest["config"]["env"]["episode_length"]
     bench = io.load_json(run_dir / "benchmarks.json")
-    team = io.load_npz(run_dir / "metrics.npz")["team_reward"]  # [S, E]
+    team = metrics_log.read(run_dir)["team_reward"]  # [S, E]
     average = trailing_mean(team, window) / length  # per step
     relaxed = bench["relaxed_interference_free_per_step"]
     exact = bench.get("exact_lattice_per_step")

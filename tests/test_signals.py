@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from train import dqn
+from train import dqn, metrics_log
 
 REPO = Path(__file__).resolve().parents[1]
 # Long enough that the signal always arrives before the end (it is sent after chunk 1).
@@ -80,5 +80,5 @@ def test_sigterm_stops_every_worker_and_keeps_the_last_chunk(tmp_path):
     time.sleep(0.5)
     done = int(np.load(tmp_path / "r" / "checkpoint.npz")[".episode"].ravel()[0])
     assert 1 <= done < 4000
-    metrics = np.load(tmp_path / "r" / "metrics.npz")
+    metrics = metrics_log.read(tmp_path / "r")
     assert metrics["team_reward"].shape[1] >= done

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import io, rundir, sharding, signals
+from train import io, metrics_log, rundir, sharding, signals
 from train.config import DQNConfig, chunk_size
 from train.learner import make_chunk, seed_keys, steady_chunk
 
@@ -234,25 +234,23 @@ def write_manifest(run_dir: Path, config: DQNConfig, base_seed: int, num_seeds: 
     return manifest
 
 
-def _joined(metrics, new: dict, done_before: int) -> dict:
-    """``metrics`` with a chunk's ``new`` ones appended along the episode axis.
+def _joined(parts: list[dict], done: int) -> dict | None:
+    """The metrics ``parts`` (each ``[S, episodes, ...]``) as one, in episode order.
 
-    ``metrics=None`` at episode ``done_before > 0`` means that the earlier episodes'
-    metrics were lost (a damaged ``metrics.npz`` moved away): they are kept as NaN.
+    ``parts`` starts at episode 0 unless the earlier episodes' metrics were lost (every
+    metrics file moved away); those episodes are kept as NaN.
     """
-    if metrics is None and done_before > 0:
-        metrics = {
-            k: np.full(v.shape[:1] + (done_before,) + v.shape[2:], np.nan, v.dtype)
-            for k, v in new.items()
-        }
-    if metrics is None:
-        return new
-    return {k: np.concatenate([metrics[k], new[k]], axis=1) for k in new}
+    if not parts:
+        return None
+    held = sum(next(iter(p.values())).shape[1] for p in parts)
+    if held < done:
+        parts = [metrics_log.nan_like(parts[0], done - held), *parts]
+    return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[-1]}
 
 
-def _write_chunk(run_dir: Path, metrics, checkpoint, manifest, rotate: bool) -> None:
+def _write_chunk(run_dir: Path, first: int, new, checkpoint, manifest, rotate: bool) -> None:
     """The files of one finished chunk, each atomically, the manifest last."""
-    io.atomic_write_npz(run_dir / "metrics.npz", metrics)
+    metrics_log.write_chunk(run_dir, first, new)
     latest = run_dir / "checkpoint.npz"
     with signals.deferred():  # a signal between these two leaves both checkpoints
         if rotate and latest.exists():  # one damaged write never loses the run
@@ -261,34 +259,40 @@ def _write_chunk(run_dir: Path, metrics, checkpoint, manifest, rotate: bool) -> 
     io.atomic_write_json(run_dir / "manifest.json", manifest)
 
 
+def _finish(run_dir: Path, params, metrics: dict, manifest: dict) -> None:
+    """A finished run's files: its parameters, its metrics joined into one, the manifest."""
+    io.atomic_write_bytes(run_dir / "params.msgpack", flax.serialization.to_bytes(params))
+    metrics_log.join_into_one(run_dir, metrics)
+    manifest["finished"] = True
+    io.atomic_write_json(run_dir / "manifest.json", manifest)
+
+
 def _train_loop(
     config, run_dir, carry, done, metrics, manifest, run_seeds, progress, stop_after, rotate=True
 ):
     chunk = chunk_size(config)
     writer = sharding.is_writer()
-    chunks_run = 0
+    start, parts = done, [] if metrics is None else [metrics]
     while done < config.num_episodes:
-        if stop_after is not None and chunks_run >= stop_after:
+        if stop_after is not None and (done - start) // chunk >= stop_after:
             break
         carry, new = run_seeds(carry, np.int32(done))
         new = sharding.to_host(new)
-        metrics = _joined(metrics, new, done)
-        done += chunk
-        chunks_run += 1
+        parts.append(new)
         checkpoint = io.tree_to_arrays(sharding.to_host(carry))
         if writer:
-            manifest["episodes_done"] = done
-            _write_chunk(run_dir, metrics, checkpoint, manifest, rotate)
-            signals.progress(done)
+            manifest["episodes_done"] = done + chunk
+            _write_chunk(run_dir, done, new, checkpoint, manifest, rotate)
+            signals.progress(done + chunk)
+        done += chunk
         rotate = True
         if progress is not None:
             progress.update(done, float(np.mean(new["episode_reward"][:, -chunk:, 0])))
+    metrics = _joined(parts, done)
     if done >= config.num_episodes:
-        params = sharding.to_host(carry.params)
+        params = sharding.to_host(carry.params)  # a gather: every process takes part
         if writer:
-            io.atomic_write_bytes(run_dir / "params.msgpack", flax.serialization.to_bytes(params))
-            manifest["finished"] = True
-            io.atomic_write_json(run_dir / "manifest.json", manifest)
+            _finish(run_dir, params, metrics, manifest)
     return carry, metrics
 
 
@@ -393,27 +397,24 @@ def _load_checkpoint(run_dir: Path, config: DQNConfig, num_seeds: int):
         both = " and ".join(p.name for p in (latest, prev) if p.exists())
         raise io.RunFileError(
             f"{'; '.join(errors)}: the training state in {run_dir} is lost ({both} "
-            "damaged); metrics.npz is intact. Train the same config into another --name"
+            "damaged); its metrics files are intact. Train the same config into another --name"
         )
     return None
 
 
 def _load_metrics(run_dir: Path, done: int):
-    """The metrics of the first ``done`` episodes; ``None`` if they were moved away."""
-    path = run_dir / "metrics.npz"
-    if not path.exists():
-        print(f"{path} is missing: episodes 0..{done - 1} keep NaN metrics", file=sys.stderr)
-        return None
-    try:
-        metrics = io.load_npz(path)
-    except io.RunFileError as err:
-        raise io.RunFileError(
-            f"{err}: the per-episode metrics of episodes 0..{done - 1} are lost (the "
-            f"checkpoint holds the training state, not them). To resume without them, "
-            f"move {path.name} out of the run directory"
-        ) from None
-    # metrics.npz is written before checkpoint.npz, so it may hold one chunk more.
-    return {k: v[:, :done] for k, v in metrics.items()}
+    """The metrics of the first ``done`` episodes; ``None`` if every file was moved away.
+
+    The metrics files are written before the checkpoint, so they may hold one chunk more.
+    """
+
+    def lost(first, last):
+        print(
+            f"{run_dir}: no metrics file holds episodes {first}..{last}; they keep NaN metrics",
+            file=sys.stderr,
+        )
+
+    return metrics_log.load(run_dir, done, on_gap=lost)
 
 
 def resume(

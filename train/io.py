@@ -4,10 +4,11 @@ A run directory holds:
 
 * ``manifest.json``: the full ``DQNConfig``, seeds, jax/jaxlib/flax/optax versions,
   backend, device kind, git revision, and progress (episodes done).
-* ``metrics.npz``: per-episode metrics, every array ``[num_seeds, episodes_done, ...]``:
-  ``episode_reward [A]`` (each agent's cumulative reward), ``team_reward``,
-  ``stream_reward [G, W]`` (Figure 1's breakdown per (user, pilot)), ``epsilon``,
-  ``loss [A]`` (mean TD loss), ``final_uav_xy_m [A, 2]``.
+* ``metrics.<first>.npz`` per finished chunk while the run goes on, joined into
+  ``metrics.npz`` when it finishes (:mod:`train.metrics_log`): per-episode metrics, every
+  array ``[num_seeds, episodes, ...]``: ``episode_reward [A]`` (each agent's cumulative
+  reward), ``team_reward``, ``stream_reward [G, W]`` (Figure 1's breakdown per (user,
+  pilot)), ``epsilon``, ``loss [A]`` (mean TD loss), ``final_uav_xy_m [A, 2]``.
 * ``checkpoint.npz``: the whole training carry after the last finished chunk.
 * ``params.msgpack``: the final online Q-network parameters of every agent and
   seed (``flax.serialization``; leaves ``[num_seeds, num_agents, ...]``).

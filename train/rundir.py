@@ -39,8 +39,12 @@ class OutputKind:
     files: tuple[str, ...]
     hidden: str = r"\..+\.[A-Za-z0-9_]+\.tmp"  # a write interrupted before its rename
 
+    numbered: str = r"(?!)"  # files one per chunk (none by default)
+
     def owns(self, name: str) -> bool:
-        return name in self.files or re.fullmatch(self.hidden, name) is not None
+        return name in self.files or any(
+            re.fullmatch(pattern, name) is not None for pattern in (self.hidden, self.numbered)
+        )
 
 
 RUN = OutputKind(
@@ -56,6 +60,7 @@ RUN = OutputKind(
         "benchmarks.json",
         "figure1.png",
     ),
+    numbered=r"metrics\.\d{9}\.npz",  # train.metrics_log.CHUNK_NAME
 )
 SWEEP = OutputKind(
     "train.sweep",
