@@ -55,8 +55,9 @@ def test_figures_import_no_trainer_code():
     graph = project_imports()
     for module, targets in graph.items():
         if module.startswith("figures"):
-            # train.io reads run files, train.errors ends a command: neither is trainer code.
-            allowed = ("train.io", "train.errors")
+            # train.io and train.metrics_log read run files, train.errors ends a command:
+            # none of them is trainer code.
+            allowed = ("train.io", "train.metrics_log", "train.errors")
             assert all(t in allowed or t.startswith("figures") for t in targets), targets
 
 
@@ -69,3 +70,17 @@ def test_nothing_points_outside_the_repository():
         f for f in files if (ROOT / f).is_file() and marker in (ROOT / f).read_text(errors="ignore")
     ]
     assert not offenders, offenders
+
+
+def test_functions_are_short_enough_to_read_at_once():
+    """No function in jaxuav/ or train/ over 80 lines unless its docstring says why."""
+    long = []
+    for package in ("jaxuav", "train"):
+        for path in (ROOT / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                    lines = node.end_lineno - node.lineno + 1
+                    reason = "long because" in (ast.get_docstring(node) or "").lower()
+                    if lines > 80 and not reason:
+                        long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} {lines}")
+    assert not long, long

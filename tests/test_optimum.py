@@ -21,6 +21,29 @@ def test_r2_relaxed_optimum_puts_a_drone_above_each_user(precision):
     assert result["full_eq4_per_step"] == pytest.approx(37.308101, rel=max(precision, 4e-6))
 
 
+@pytest.mark.parametrize("exponent, convention", [(2.0, "power"), (3.5, "power"), (2.0, "literal")])
+def test_the_relaxed_optimum_takes_every_power_law(exponent, convention):
+    cfg = jaxuav.EnvConfig(beta_convention=convention)
+    params = jaxuav.make_params(cfg, R2_USERS, path_loss_exponent=exponent)
+    optimum.require_power_law(params, cfg)  # does not raise
+
+
+def test_the_relaxed_optimum_refuses_a_gain_that_is_not_a_power_law(monkeypatch):
+    from jaxuav import physics
+
+    power_law = physics.gains
+
+    def breakpoint_model(uav_xy_m, user_xy_m, params, beta_convention="power"):
+        beta = power_law(uav_xy_m, user_xy_m, params, beta_convention)
+        d2 = jax.numpy.sum((user_xy_m[:, None] - uav_xy_m[None]) ** 2, -1) + params.height_m**2
+        return jax.numpy.where(d2 > 200.0**2, beta * 200.0**2 / d2, beta)  # d^-4 beyond 200 m
+
+    monkeypatch.setattr(physics, "gains", breakpoint_model)
+    cfg = jaxuav.EnvConfig()
+    with pytest.raises(ValueError, match="not a power law"):
+        optimum.relaxed_optimum(jaxuav.make_params(cfg, R2_USERS), cfg)
+
+
 @pytest.mark.parametrize(
     "users, x_ref, value_ref",
     [

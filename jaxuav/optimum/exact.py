@@ -1,0 +1,112 @@
+"""The exact optimum of the discrete problem, by enumeration of every lattice candidate.
+
+:func:`exact_lattice_optimum` is the best team reward over every lattice position of every
+drone and every power-level matrix, evaluated with the environment's own reward in
+vectorised chunks that bound the memory.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxuav.config import EnvConfig, EnvParams
+from jaxuav.env import EnvState, network_reward
+
+#: Largest enumeration :func:`exact_lattice_optimum` accepts by default
+#: (positions x level matrices); 2 drones x 2 users x 2 pilots, n = 3 is 3.7e6.
+MAX_ENUMERATION = 2e8
+
+
+def team_reward_at(cell: jax.Array, level: jax.Array, params: EnvParams, cfg: EnvConfig):
+    """The environment's team reward for drones at lattice ``cell [A, 2]`` and ``level [G, W]``."""
+    state = EnvState(
+        uav_cell=cell,
+        power_level=level,
+        cursor=jnp.zeros((cfg.num_uavs, 2), jnp.int32),
+        time=jnp.zeros((), jnp.int32),
+    )
+    return network_reward(state, params, cfg)["team_reward"]
+
+
+def lattice_candidates(cfg: EnvConfig) -> float:
+    """Candidates :func:`exact_lattice_optimum` would evaluate: ``cells^A × (n+1)^(G·W)``."""
+    return float(cfg.num_cells) ** cfg.num_uavs * float(cfg.num_power_levels + 1) ** cfg.num_streams
+
+
+def exact_lattice_optimum(
+    params: EnvParams,
+    cfg: EnvConfig,
+    chunk_size: int = 4096,
+    max_enumeration: float = MAX_ENUMERATION,
+) -> dict:
+    """Best team reward over every lattice position of every drone × every level matrix.
+
+    ``cells^A × (n+1)^(G·W)`` candidates are evaluated with
+    :func:`jaxuav.env.network_reward` (budget, association and eq. (4) as in the
+    environment), ``chunk_size`` position tuples at a time against all level
+    matrices, so memory stays at ``chunk_size × (n+1)^(G·W)`` rewards.
+
+    Returns ``team_reward`` (per step), ``uav_xy_m [A, 2]``, ``power_level [G, W]``
+    and ``num_evaluated``.
+
+    Raises:
+      ValueError: if the enumeration exceeds ``max_enumeration`` candidates.
+    """
+    num_positions = cfg.num_cells**cfg.num_uavs
+    num_levels = (cfg.num_power_levels + 1) ** cfg.num_streams
+    total = num_positions * num_levels
+    if total > max_enumeration:
+        raise ValueError(
+            f"exact enumeration of {num_positions} position tuples x {num_levels} level "
+            f"matrices = {total:.3g} is out of range: allowed <= max_enumeration="
+            f"{max_enumeration:.3g}; use a heuristic for this configuration"
+        )
+    levels = np.array(
+        list(itertools.product(range(cfg.num_power_levels + 1), repeat=cfg.num_streams)),
+        np.int32,
+    ).reshape(num_levels, cfg.num_users, cfg.num_pilots)
+    side = cfg.lattice_side
+
+    def cells_of(flat):  # flat position-tuple index -> [A, 2] lattice cells
+        digits = []
+        for _ in range(cfg.num_uavs):
+            digits.append(flat % cfg.num_cells)
+            flat = flat // cfg.num_cells
+        cell = jnp.stack(digits)
+        return jnp.stack([cell % side, cell // side], axis=-1).astype(jnp.int32)
+
+    def reward(cell, level):
+        return team_reward_at(cell, level, params, cfg)
+
+    level_table = jnp.asarray(levels)
+
+    @jax.jit
+    def best_in_chunk(start):
+        flats = start + jnp.arange(chunk_size)
+        valid = flats < num_positions
+        cells = jax.vmap(cells_of)(jnp.minimum(flats, num_positions - 1))
+        rewards = jax.vmap(lambda c: jax.vmap(lambda lv: reward(c, lv))(level_table))(cells)
+        rewards = jnp.where(valid[:, None], rewards, -jnp.inf)
+        i = jnp.argmax(rewards)
+        return rewards.reshape(-1)[i], flats[i // num_levels], i % num_levels
+
+    best = (-np.inf, 0, 0)
+    for start in range(0, num_positions, chunk_size):
+        value, flat, level_index = (np.asarray(x) for x in best_in_chunk(start))
+        if float(value) > best[0]:
+            best = (float(value), int(flat), int(level_index))
+    value, flat, level_index = best
+    cell = np.asarray(cells_of(jnp.int32(flat)))
+    return {
+        "team_reward": value,
+        "uav_xy_m": cell * cfg.lattice_spacing_m,
+        "power_level": levels[level_index],
+        "num_evaluated": total,
+    }
+
+
+# ----------------------------------------------------------------------------- heuristics
