@@ -14,6 +14,7 @@ from jaxuav.config import INT32_MAX, INT32_RANGE, require, require_choice
 EPS_SCHEDULES = ("exponential", "linear")
 TARGET_UPDATE_UNITS = ("episodes", "steps")
 OPTIMIZERS = ("adam", "adam_dense", "sparse_adam")
+LEARNERS = ("iql", "vdn")  # train.team
 LOSSES = ("squared", "huber")
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
@@ -61,6 +62,9 @@ class DQNConfig:
       target_tau: Polyak factor of the target update, in (0, 1]: every
         ``target_update_every`` units the target becomes ``τ·online + (1 - τ)·target``;
         1 is the paper's hard copy.
+      learner: ``"iql"`` (independent learners, each drone on its own reward: the
+        paper's) or ``"vdn"`` (value decomposition: ``Σ_i Q_i`` trained on the team
+        reward with one TD target per joint transition; :mod:`train.team`).
       exploring_starts: train from random distinct drone start points on the
         lattice (the env's ``start="random"``) while ``train.evaluate``, the
         references and the saved config keep ``env.start``: the learner sees every
@@ -90,6 +94,7 @@ class DQNConfig:
     huber_delta: float = 1.0
     target_tau: float = 1.0
     exploring_starts: bool = False
+    learner: str = "iql"
 
     def __post_init__(self):
         if isinstance(self.env, dict):
@@ -177,6 +182,7 @@ def _check_options(cfg: DQNConfig) -> None:
     require_choice("eps_schedule", cfg.eps_schedule, EPS_SCHEDULES)
     require_choice("target_update_unit", cfg.target_update_unit, TARGET_UPDATE_UNITS)
     require_choice("optimizer", cfg.optimizer, OPTIMIZERS)
+    require_choice("learner", cfg.learner, LEARNERS)
     require(
         cfg.optimizer != "sparse_adam" or cfg.env.obs_mode == "index",
         "optimizer",

@@ -39,6 +39,7 @@ CHOICES = {
     "target_update_unit": dqn_config.TARGET_UPDATE_UNITS,
     "optimizer": dqn_config.OPTIMIZERS,
     "loss": dqn_config.LOSSES,
+    "learner": dqn_config.LEARNERS,
 }
 TYPES = {"int": int, "float": float, "str": str}
 

@@ -36,7 +36,7 @@ import jax.numpy as jnp
 from flax import struct
 
 import jaxuav
-from train import optimizers, replay, threefry
+from train import optimizers, replay, team, threefry
 from train.config import DQNConfig, chunk_size
 from train.network import QNetwork
 from train.optimizers import td_loss_of_q, td_target  # noqa: F401  (public here too)
@@ -127,8 +127,8 @@ def learn_count(step_number, batch_size: int):
 class Learner:
     """What a step needs besides the carry: the config, the env, the network, the optimiser.
 
-    ``optimizer`` has the interface of :mod:`train.optimizers`; the functions below never
-    ask which optimiser it is.
+    ``optimizer`` has the interface of :mod:`train.optimizers` and ``team`` that of
+    :mod:`train.team`; the functions below never ask which one they hold.
     """
 
     config: DQNConfig
@@ -136,6 +136,7 @@ class Learner:
     env_params: Any
     network: Any
     optimizer: Any
+    team: Any
 
     @property
     def num_agents(self) -> int:
@@ -147,7 +148,7 @@ def make_learner(config: DQNConfig, env=None, env_params=None, network=None) -> 
         env, env_params = make_env(config, training=True)
     network = network or make_network(config, env)
     optimizer = optimizers.for_trainer(config, network, _one_hot(env))
-    return Learner(config, env, env_params, network, optimizer)
+    return Learner(config, env, env_params, network, optimizer, team.make_team(config))
 
 
 def init_carry(learner: Learner, key: jax.Array) -> Carry:
@@ -190,7 +191,7 @@ def transition(learner: Learner, carry: Carry, action, reward, terminated, trunc
     return replay.Transition(
         obs=carry.obs,
         action=action,
-        reward=reward.astype(jnp.float32),
+        reward=learner.team.stored_reward(reward.astype(jnp.float32), info),
         next_obs=info["final_observation"],
         terminated=jnp.broadcast_to(terminated, (agents,)),
         episode_end=(
@@ -203,16 +204,19 @@ def transition(learner: Learner, carry: Carry, action, reward, terminated, trunc
 
 def sample(learner: Learner, memory: replay.ReplayState, key: jax.Array):
     """A minibatch per agent and its bootstrap discounts ``[A]`` or ``[A, B]`` (n-step)."""
-    config = learner.config
+    config, joint = learner.config, learner.team.joint_sample
     if config.n_step == 1:
-        batch = replay.sample(memory, key, config.batch_size)
+        batch = replay.sample(memory, key, config.batch_size, joint)
         return batch, jnp.full((learner.num_agents,), config.discount, jnp.float32)
-    return replay.sample_n_step(memory, key, config.batch_size, config.n_step, config.discount)
+    return replay.sample_n_step(
+        memory, key, config.batch_size, config.n_step, config.discount, joint
+    )
 
 
 def learn(learner: Learner, carry: Carry, key: jax.Array, enabled, count, phase):
     """One optimiser step per agent on a fresh minibatch: ``(params, opt_state, loss [A])``."""
     batch, discount = sample(learner, carry.memory, key)
+    batch = learner.team.batch(learner.optimizer, carry, batch, discount, count, phase)
     step = functools.partial(learner.optimizer.learn, phase=phase)
     return jax.vmap(step, in_axes=(0, 0, 0, 0, 0, None, None))(
         carry.params, carry.target_params, carry.opt_state, batch, discount, enabled, count

@@ -78,22 +78,37 @@ def can_sample(state: ReplayState, batch_size: int) -> jax.Array:
     return state.size >= batch_size
 
 
-def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
+def _slots(state: ReplayState, key: jax.Array, batch_size: int, joint: bool) -> jax.Array:
+    """Start slots ``[num_agents, batch_size]``: per agent, or one draw shared by all."""
+    num_agents = state.data.reward.shape[0]
+    high = jnp.maximum(state.size, 1)
+    if joint:
+        idx = jax.random.randint(key, (batch_size,), 0, high)
+        return jnp.broadcast_to(idx, (num_agents, batch_size))
+    return jax.random.randint(key, (num_agents, batch_size), 0, high)
+
+
+def sample(state: ReplayState, key: jax.Array, batch_size: int, joint: bool = False) -> Transition:
     """Uniform minibatch with replacement per agent: leaves ``[num_agents, batch_size, ...]``.
 
-    Indices are drawn from the valid slots only, independently for each agent.
+    Indices are drawn from the valid slots only, independently for each agent, or with
+    ``joint`` once for all of them (a minibatch of joint transitions, for VDN).
     """
-    num_agents = state.data.reward.shape[0]
-    idx = jax.random.randint(key, (num_agents, batch_size), 0, jnp.maximum(state.size, 1))
+    idx = _slots(state, key, batch_size, joint)
     return jax.tree.map(lambda buf: jax.vmap(lambda b, i: b[i])(buf, idx), state.data)
 
 
 def sample_n_step(
-    state: ReplayState, key: jax.Array, batch_size: int, n_step: int, discount: float
+    state: ReplayState,
+    key: jax.Array,
+    batch_size: int,
+    n_step: int,
+    discount: float,
+    joint: bool = False,
 ) -> tuple[Transition, jax.Array]:
     """Minibatch of n-step transitions and their bootstrap discounts ``[num_agents, B]``.
 
-    The start slots are :func:`sample`'s (same key, same indices). From a start
+    The start slots are :func:`sample`'s (same key, same ``joint``, same indices). From a start
     slot ``i`` the return sums ``m`` rewards, ``R = sum_{k<m} γ^k r_{i+k}``, with
     ``m <= n_step`` as large as possible such that the slots exist (none is newer
     than the last written one) and no reward after an ``episode_end`` is added.
@@ -103,8 +118,8 @@ def sample_n_step(
     """
     if state.data.episode_end is None:
         raise ValueError("sample_n_step needs a memory that stores episode_end")
-    num_agents, capacity = state.data.reward.shape[:2]
-    idx = jax.random.randint(key, (num_agents, batch_size), 0, jnp.maximum(state.size, 1))
+    capacity = state.data.reward.shape[1]
+    idx = _slots(state, key, batch_size, joint)
     offsets = jnp.arange(n_step, dtype=jnp.int32)
     slots = (idx[..., None] + offsets) % capacity  # [A, B, n]
     # Slots from i up to the newest one, position - 1, in ring order.
