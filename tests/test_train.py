@@ -170,9 +170,11 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path, capsys):
     manifest = json.loads((run_dir / "manifest.json").read_text())
     assert manifest["finished"] and manifest["episodes_done"] == 4 and manifest["num_seeds"] == 2
     assert manifest["config"]["env"]["episode_length"] == 30
+    environment = manifest["environment"]
     assert {"jax", "jaxlib", "flax", "optax", "backend", "device_kind", "git_revision"} <= set(
-        manifest["environment"]
+        environment
     )
+    assert environment["git_dirty"] in (True, False, None)
     assert len(summary["final_mean_reward_per_step_per_seed"]) == 2
     bench = json.loads((run_dir / "benchmarks.json").read_text())
     # tiny: one drone, one user on the lattice -> both optima are R1's 18.7795 per step
@@ -373,3 +375,25 @@ def test_cli_flags_reach_the_config():
     assert config.num_episodes == 60 and 60 % config.chunk_episodes == 0
     with pytest.raises(ValueError, match="eps_decay"):
         cli.config_from_args(cli.build_parser().parse_args(["--eps-decay", "-1"]))
+
+
+def test_the_manifest_says_whether_the_tree_was_dirty(tmp_path, monkeypatch):
+    from train import io
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / "a.txt").write_text("one")
+    git = ["git", "-C", str(tmp_path), "-c", "user.email=a@b", "-c", "user.name=a"]
+    subprocess.run([*git, "add", "a.txt"], check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "a"], check=True)
+    monkeypatch.setattr(
+        io,
+        "_git",
+        lambda *args: (
+            subprocess.run(
+                ["git", "-C", str(tmp_path), *args], capture_output=True, text=True, check=True
+            ).stdout
+        ),
+    )
+    assert io.git_dirty() is False
+    (tmp_path / "a.txt").write_text("two")
+    assert io.git_dirty() is True

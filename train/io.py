@@ -3,7 +3,8 @@
 A run directory holds:
 
 * ``manifest.json``: the full ``DQNConfig``, seeds, jax/jaxlib/flax/optax versions,
-  backend, device kind, git revision, and progress (episodes done).
+  backend, device kind, git revision and whether the tree was dirty, and progress
+  (episodes done).
 * ``metrics.<first>.npz`` per finished chunk while the run goes on, joined into
   ``metrics.npz`` when it finishes (:mod:`train.metrics_log`): per-episode metrics, every
   array ``[num_seeds, episodes, ...]``: ``episode_reward [A]`` (each agent's cumulative
@@ -137,18 +138,29 @@ def load_manifest(run_dir: Path) -> dict:
     return manifest
 
 
-def git_revision() -> str | None:
+def _git(*args: str) -> str | None:
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
+            ["git", *args],
             capture_output=True,
             text=True,
             check=True,
             cwd=Path(__file__).resolve().parent,
         )
-        return out.stdout.strip()
+        return out.stdout
     except (OSError, subprocess.CalledProcessError):
         return None
+
+
+def git_revision() -> str | None:
+    out = _git("rev-parse", "HEAD")
+    return None if out is None else out.strip()
+
+
+def git_dirty() -> bool | None:
+    """Whether tracked files differ from the revision (``None`` outside a git checkout)."""
+    out = _git("status", "--porcelain", "--untracked-files=no")
+    return None if out is None else bool(out.strip())
 
 
 def environment_manifest() -> dict:
@@ -164,6 +176,7 @@ def environment_manifest() -> dict:
         "device_kind": device.device_kind,
         "num_devices": jax.device_count(),
         "git_revision": git_revision(),
+        "git_dirty": git_dirty(),
     }
 
 
