@@ -35,6 +35,19 @@ def test_plan_covers_every_variant_configuration_and_memory():
     assert math.isclose(study.PAPER_FINAL_EPSILON, 0.0175, rel_tol=1e-2)
 
 
+def test_the_panel_is_on_drops_no_tuning_run_used():
+    runs = study.plan(_args("--parts", "panel"))
+    assert len(runs) == len(study.PANEL) * len(study.PANEL_VARIANTS)
+    drops = {r.configuration: r.config.users_seed for r in runs}
+    assert len(set(drops.values())) == len(study.PANEL)  # one drop per entry
+    assert not set(drops.values()) & {0, 1, 2}  # the drops tuned and studied before
+    by_name = {(r.configuration, r.variant): r.config for r in runs}
+    vdn = by_name[("uav_3_users_6_pilots_4", "tuned_vdn")]
+    assert vdn.learner == "vdn" and vdn.env.num_uavs == 3 and vdn.env.num_pilots == 4
+    assert by_name[("paper_drop_11", "tuned")].learner == "iql"
+    assert "panel" not in {r.part for r in study.plan(_args())}  # asked for by name only
+
+
 def test_small_study_writes_csv_json_and_figure(tmp_path):
     pytest.importorskip("matplotlib")
     out = study.main(
@@ -60,6 +73,14 @@ def test_small_study_writes_csv_json_and_figure(tmp_path):
         assert row["reference"] == "exact_lattice"  # these sizes enumerate
         assert 0 <= value <= reference * (1 + 1e-5)  # nothing beats the exact optimum
         assert math.isclose(float(row["greedy_final_fraction"]), value / reference, rel_tol=1e-5)
+        relaxed = float(row["relaxed_per_step"])
+        final_50 = float(row["final_50_mean_fraction"])
+        assert math.isclose(
+            float(row["final_50_mean_fraction_of_relaxed"]),
+            final_50 * reference / relaxed,
+            rel_tol=1e-5,
+        )
+        assert 0 <= float(row["greedy_episode_fraction_of_relaxed"]) <= 1 + 1e-5
     from figures.study import markdown_tables
 
     table = markdown_tables(directory / "study.json")

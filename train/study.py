@@ -1,6 +1,6 @@
 """``python -m train.study``: which DQN improvements get the learner to the optimum, measured.
 
-Three parts, each trained with ``--seeds`` seeds (one compiled program per
+Four parts, each trained with ``--seeds`` seeds (one compiled program per
 variant: the seeds are its vmap axis, and every variant gets its own wall time):
 
 * ``variants``: the paper's physics (2 drones × 2 users × 2 pilots, M = 100,
@@ -11,13 +11,18 @@ variant: the seeds are its vmap axis, and every variant gets its own wall time):
 * ``collapse``: the paper's ε schedule compressed so that ε reaches, at the last
   episode, the value the paper reaches at episode 50 000; replay memories of
   1000 (the paper's), 10 000 and 100 000 transitions.
+* ``panel`` (only when asked for: ``--parts panel``): ``tuned`` and ``tuned_vdn`` on
+  :data:`PANEL`, every entry on a user drop no tuning run used; run it with held-out
+  seeds (``--seed 1000``), so that no number it reports was tuned on.
 
 Every run is measured against the best known value of its configuration: the
 exact lattice optimum where it can be enumerated, else best response
 (:mod:`train.references`). Per seed: the learning curve (team reward per step
 of each episode, as a fraction), the 50-episode mean at the end, and the greedy
 policy's settled value: ``train.evaluate``'s per-step reward at the last step of a
-greedy episode from the configuration's own start points. Outputs: ``study.csv``
+greedy episode from the configuration's own start points. Against the paper's relaxed
+bound: the greedy episode's mean and the 50-episode mean at the end (the paper's
+measure). Outputs: ``study.csv``
 (one row per run and seed), ``study.json`` (the same plus curves) and
 ``study.png`` (:mod:`figures.study`).
 
@@ -65,7 +70,10 @@ VARIANTS: dict[str, dict | None] = {
     "own_users_reward": {"env": {"reward_mode": "per_agent"}},
     "features_own_users_reward": {"env": {"obs_mode": "features", "reward_mode": "per_agent"}},
     "tuned": None,
+    "tuned_vdn": {"learner": "vdn"},  # tuned with value decomposition (train.team)
 }
+#: Variants built on the ``tuned`` preset rather than on ``quick``.
+ON_TUNED = ("tuned", "tuned_vdn")
 
 #: Harder configurations (overrides of the 2 × 2 × 2 paper physics).
 HARDER: dict[str, dict] = {
@@ -77,13 +85,33 @@ HARDER: dict[str, dict] = {
 }
 HARDER_VARIANTS = ("paper_learner", "tuned")
 
+#: The held-out panel: every entry on a user drop (``users_seed``) no tuning run used
+#: (tuning used drop 0, and the study's other drops 1 and 2), with held-out seeds
+#: (``--seed 1000``). Overrides of the 2 × 2 × 2 paper physics.
+PANEL: dict[str, dict] = {
+    "paper_drop_11": {"users_seed": 11},
+    "paper_drop_12": {"users_seed": 12},
+    "paper_drop_13": {"users_seed": 13},
+    "pilots_3": {"users_seed": 14, "env": {"num_pilots": 3}},
+    "users_3_pilots_2": {"users_seed": 15, "env": {"num_users": 3}},
+    "users_4_pilots_2": {"users_seed": 16, "env": {"num_users": 4}},
+    "antennas_50": {"users_seed": 17, "num_antennas": 50.0},
+    "uav_1_users_2": {"users_seed": 18, "env": {"num_uavs": 1}},
+    "uav_3_users_6_pilots_4": {
+        "users_seed": 19,
+        "env": {"num_uavs": 3, "num_users": 6, "num_pilots": 4},
+    },
+}
+PANEL_VARIANTS = ("tuned", "tuned_vdn")
+
 #: Replay memories of the collapse part.
 COLLAPSE_BUFFERS = (1000, 10_000, 100_000)
 COLLAPSE_EPISODES = 300
 #: ε the paper's schedule reaches at its last episode (50 000 × 2000 steps, eq. (2)).
 PAPER_FINAL_EPSILON = 0.001 + 0.899 * math.exp(-4e-8 * 50_000 * 2000)
 
-PARTS = ("variants", "harder", "collapse")
+PARTS = ("variants", "harder", "collapse", "panel")
+DEFAULT_PARTS = ("variants", "harder", "collapse")  # the panel is asked for by name
 
 COLUMNS = (
     "part",
@@ -96,6 +124,10 @@ COLUMNS = (
     "greedy_final_per_step",
     "greedy_final_fraction",
     "final_50_mean_fraction",
+    "relaxed_per_step",
+    "greedy_episode_fraction_of_relaxed",
+    "final_50_mean_fraction_of_relaxed",
+    "users_seed",
     "wall_s",
 )
 
@@ -114,7 +146,7 @@ def variant_config(variant: str, overrides: dict | None = None, **schedule) -> D
     """``variant``'s config (:data:`VARIANTS`) with a configuration's ``overrides``."""
     options = _merge(VARIANTS[variant] or {}, overrides or {})
     env_overrides = options.pop("env")
-    base = "tuned" if VARIANTS[variant] is None else "quick"
+    base = "tuned" if variant in ON_TUNED else "quick"
     return preset(base, env_overrides=env_overrides, **options, **schedule)
 
 
@@ -143,6 +175,11 @@ def plan(args) -> list[Run]:
             for variant in args.harder_variants:
                 config = variant_config(variant, _merge(length, HARDER[name]), **schedule)
                 runs.append(Run("harder", name, variant, config))
+    if "panel" in args.parts:
+        for name in args.panel:
+            for variant in args.panel_variants:
+                config = variant_config(variant, _merge(length, PANEL[name]), **schedule)
+                runs.append(Run("panel", name, variant, config))
     if "collapse" in args.parts:
         for buffer_size in COLLAPSE_BUFFERS:
             cfg = collapse_config(buffer_size, **schedule)
@@ -160,16 +197,18 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def reference_of(config: DQNConfig, cache: dict) -> tuple[str, float]:
-    """``(name, per-step value)`` of the best known value: exact, else best response."""
+def reference_of(config: DQNConfig, cache: dict) -> tuple[str, float, float]:
+    """``(name, per-step value, relaxed per step)``: the best known value (exact, else best
+    response) and the paper's relaxed bound."""
     key = (config.env, config.num_antennas, config.users_seed)
     if key not in cache:
         _, env_params = make_env(config)
         ref = reference_values(env_params, config.env, jax.random.key(0), ("best_response",))
+        relaxed = ref["relaxed_interference_free_per_step"]
         if ref["exact_lattice_per_step"] is not None:
-            cache[key] = ("exact_lattice", ref["exact_lattice_per_step"])
+            cache[key] = ("exact_lattice", ref["exact_lattice_per_step"], relaxed)
         else:
-            cache[key] = ("best_response", ref["best_response_per_step"])
+            cache[key] = ("best_response", ref["best_response_per_step"], relaxed)
     return cache[key]
 
 
@@ -187,17 +226,20 @@ def train_run(run: Run, num_seeds: int, base_seed: int) -> dict:
     return {
         "curve_per_step": np.asarray(metrics["team_reward"]) / config.steps_per_episode,
         "greedy_final_per_step": team[:, -1],
+        "greedy_episode_per_step": team.mean(axis=1),
         "wall_s": wall_s,
     }
 
 
 def measure(run: Run, args, cache: dict) -> tuple[list[dict], dict]:
     """Train and evaluate one run: its CSV rows (one per seed) and its JSON record."""
-    reference, value = reference_of(run.config, cache)
+    reference, value, relaxed = reference_of(run.config, cache)
     result = train_run(run, args.seeds, args.seed)
     curve = result["curve_per_step"] / value
     window = min(50, curve.shape[1])
     greedy = result["greedy_final_per_step"] / value
+    final_50 = curve[:, -window:].mean(axis=1)
+    episode_of_relaxed = result["greedy_episode_per_step"] / relaxed
     rows = [
         {
             "part": run.part,
@@ -209,7 +251,11 @@ def measure(run: Run, args, cache: dict) -> tuple[list[dict], dict]:
             "reference_per_step": value,
             "greedy_final_per_step": float(result["greedy_final_per_step"][seed]),
             "greedy_final_fraction": float(greedy[seed]),
-            "final_50_mean_fraction": float(curve[seed, -window:].mean()),
+            "final_50_mean_fraction": float(final_50[seed]),
+            "relaxed_per_step": relaxed,
+            "greedy_episode_fraction_of_relaxed": float(episode_of_relaxed[seed]),
+            "final_50_mean_fraction_of_relaxed": float(final_50[seed] * value / relaxed),
+            "users_seed": run.config.users_seed,
             "wall_s": result["wall_s"],
         }
         for seed in range(args.seeds)
@@ -223,6 +269,10 @@ def measure(run: Run, args, cache: dict) -> tuple[list[dict], dict]:
         "reference_per_step": value,
         "wall_s": result["wall_s"],
         "greedy_final_fraction_per_seed": greedy.tolist(),
+        "relaxed_per_step": relaxed,
+        "users_seed": run.config.users_seed,
+        "greedy_episode_fraction_of_relaxed_per_seed": episode_of_relaxed.tolist(),
+        "final_50_mean_fraction_of_relaxed_per_seed": (final_50 * value / relaxed).tolist(),
         "curve_fraction_mean": curve.mean(axis=0).tolist(),
         "curve_fraction_min": curve.min(axis=0).tolist(),
         "curve_fraction_max": curve.max(axis=0).tolist(),
@@ -249,6 +299,7 @@ def _worker_command(args, index: int, partial: Path) -> list[str]:
     ]
     cmd += ["--parts", *args.parts, "--variants", *args.variants]
     cmd += ["--configurations", *args.configurations, "--harder-variants", *args.harder_variants]
+    cmd += ["--panel", *args.panel, "--panel-variants", *args.panel_variants]
     for flag, value in (("--episodes", args.episodes), ("--episode-length", args.episode_length)):
         if value is not None:
             cmd += [flag, str(value)]
@@ -332,11 +383,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m train.study", description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=8)
     p.add_argument("--seed", type=int, default=0, help="base seed; seed keys are split from it")
-    p.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
+    p.add_argument("--parts", nargs="+", choices=PARTS, default=list(DEFAULT_PARTS))
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
     p.add_argument("--configurations", nargs="+", choices=list(HARDER), default=list(HARDER))
     p.add_argument(
         "--harder-variants", nargs="+", choices=list(VARIANTS), default=list(HARDER_VARIANTS)
+    )
+    p.add_argument("--panel", nargs="+", choices=list(PANEL), default=list(PANEL))
+    p.add_argument(
+        "--panel-variants", nargs="+", choices=list(VARIANTS), default=list(PANEL_VARIANTS)
     )
     p.add_argument("--episodes", type=int, help="override every run's episodes (smoke tests)")
     p.add_argument("--episode-length", type=int, help="override every run's episode length")
