@@ -54,7 +54,8 @@ def test_no_import_cycles():
 def test_figures_import_no_trainer_code():
     graph = project_imports()
     for module, targets in graph.items():
-        if module.startswith("figures"):
+        if module.startswith("figures") and module != "figures.episode":
+            # figures.episode plays a saved policy: the one figure that needs the trainer.
             # train.io and train.metrics_log read run files, train.errors ends a command:
             # none of them is trainer code.
             allowed = ("train.io", "train.metrics_log", "train.errors")

@@ -26,8 +26,12 @@ from train.learner import epsilon_greedy, make_env, make_network
 EVALUATION_SEED = 12345
 
 
-def rollout(config, env, env_params, params, key, num_episodes: int = 1, epsilon=0.0):
-    """One seed's play: per-step team reward ``[episodes * length]`` and final info.
+#: What :func:`trajectory` records of every step.
+TRACE = ("team_reward", "uav_xy_m", "power_w", "association")
+
+
+def trajectory(config, env, env_params, params, key, num_episodes: int = 1, epsilon=0.0):
+    """One seed's play, step by step: ``{name: [episodes * length, ...]}`` of :data:`TRACE`.
 
     Greedy by default; ``epsilon > 0`` plays ε-greedy with a fixed ε (the training
     schedule's value at some episode), which is how a policy's moving average at that
@@ -42,11 +46,36 @@ def rollout(config, env, env_params, params, key, num_episodes: int = 1, epsilon
         q = jax.vmap(network.apply)(params, obs)
         action = epsilon_greedy(key_explore, key_random, q, epsilon)
         obs, state, reward, _, _, info = env.step(key_step, state, action, env_params)
-        return (obs, state), (info["team_reward"], info["uav_xy_m"], info["power_w"])
+        return (obs, state), {name: info[name] for name in TRACE}
 
     steps = num_episodes * config.steps_per_episode
-    _, (team, xy, power) = jax.lax.scan(body, (obs, state), jax.random.split(key, steps))
-    return team, xy[-1], power[-1]
+    return jax.lax.scan(body, (obs, state), jax.random.split(key, steps))[1]
+
+
+def rollout(config, env, env_params, params, key, num_episodes: int = 1, epsilon=0.0):
+    """One seed's play: per-step team reward ``[episodes * length]``, final positions, powers."""
+    trace = trajectory(config, env, env_params, params, key, num_episodes, epsilon)
+    return trace["team_reward"], trace["uav_xy_m"][-1], trace["power_w"][-1]
+
+
+def greedy_episode(run_dir: Path, seed: int = 0) -> tuple[dict, object, object]:
+    """``(trace, config, env_params)``: one greedy episode of seed ``seed`` of a saved run.
+
+    The episode is the one :func:`evaluate` plays for that seed (same key), from the
+    configuration's own start points; ``trace`` holds numpy arrays (:func:`trajectory`).
+    """
+    config, manifest, params = load_params(run_dir)
+    if not 0 <= seed < manifest["num_seeds"]:
+        raise ValueError(
+            f"--seed {seed} is out of range: allowed [0, {manifest['num_seeds'] - 1}] "
+            f"(the run has {manifest['num_seeds']} seeds)"
+        )
+    key = jax.random.split(jax.random.key(EVALUATION_SEED), manifest["num_seeds"])[seed]
+    env, env_params = make_env(config)
+    seed_params = jax.tree.map(lambda x: x[seed], params)
+    play = jax.jit(lambda p, k: trajectory(config, env, env_params, p, k))
+    trace = jax.tree.map(np.asarray, play(seed_params, key))
+    return trace, config, env_params
 
 
 def load_params(run_dir: Path):

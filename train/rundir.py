@@ -60,7 +60,8 @@ RUN = OutputKind(
         "benchmarks.json",
         "figure1.png",
     ),
-    numbered=r"metrics\.\d{9}\.npz",  # train.metrics_log.CHUNK_NAME
+    # train.metrics_log.CHUNK_NAME, and figures.episode's animation and its last frame
+    numbered=r"metrics\.\d{9}\.npz|episode-seed\d+\.(gif|png)",
 )
 SWEEP = OutputKind(
     "train.sweep",
