@@ -5,11 +5,14 @@ import os
 import shutil
 import tempfile
 
-# One compilation cache for the whole suite, its subprocesses included: many tests compile
-# the same tiny programs, and a cached executable computes the same bits. A fresh
-# directory per session, removed at its end, so nothing stale is ever read.
-_CACHE = tempfile.mkdtemp(prefix="jaxuav-test-cache-")
-atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+# One compilation cache for the whole suite, its xdist workers and subprocesses included:
+# many tests compile the same tiny programs, and a cached executable computes the same
+# bits. A fresh directory per session, made by the first process (workers inherit its
+# environment) and removed by it at the end, so nothing stale is ever read.
+if "JAXUAV_TEST_CACHE" not in os.environ:
+    os.environ["JAXUAV_TEST_CACHE"] = tempfile.mkdtemp(prefix="jaxuav-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["JAXUAV_TEST_CACHE"], ignore_errors=True)
+_CACHE = os.environ["JAXUAV_TEST_CACHE"]
 os.environ.update(
     JAX_COMPILATION_CACHE_DIR=_CACHE,
     JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",

@@ -8,7 +8,8 @@ from train import sweep
 
 
 def _args(tmp_path, *extra):
-    base = ["--preset", "tiny", "--episodes", "8", "--seeds", "2", "--out", str(tmp_path)]
+    base = ["--preset", "tiny", "--episodes", "8", "--seeds", "2", "--episode-length", "20"]
+    base += ["--out", str(tmp_path)]
     return sweep.build_parser().parse_args([*base, *extra])
 
 
@@ -23,8 +24,8 @@ def test_params_axis_in_one_program_equals_each_point_alone(tmp_path):
 
 def test_sweep_writes_csv_and_figure_with_ordered_bounds(tmp_path):
     rows = sweep.main(
-        ["--preset", "tiny", "--episodes", "8", "--seeds", "2", "--out", str(tmp_path)]
-        + ["--axis", "users", "--values", "1", "2", "--name", "users"]
+        ["--preset", "tiny", "--episodes", "8", "--seeds", "2", "--episode-length", "20"]
+        + ["--out", str(tmp_path), "--axis", "users", "--values", "1", "2", "--name", "users"]
     )
     out = tmp_path / "users"
     assert (out / "sweep.png").stat().st_size > 0 and (out / "sweep.json").exists()

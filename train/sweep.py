@@ -86,6 +86,8 @@ def build_points(args) -> list[Point]:
     uavs = args.uavs or [None]
     for value, num_uavs in itertools.product(args.values, uavs):
         env_overrides = {} if num_uavs is None else {"num_uavs": num_uavs}
+        if args.episode_length is not None:
+            env_overrides["episode_length"] = args.episode_length
         overrides = dict(base_overrides)
         physical = {}
         if args.axis == "pilots":
@@ -231,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--uavs", type=int, nargs="+", help="drone counts crossed with the values")
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS))
     p.add_argument("--episodes", type=int, default=150, help="DQN episodes per seed")
+    p.add_argument("--episode-length", type=int, help="override the preset's episode length")
     p.add_argument("--optimizer", choices=list(OPTIMIZERS))
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
