@@ -43,7 +43,12 @@ VARIANTS = ("anchor", "reference", "ours", "ours_dense", "ours_sparse", "adam_fl
 OPTIMIZER = {"reference": "adam_dense", "ours": "adam", "ours_dense": "adam_dense"}
 
 
-def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> dict:
+def prepare_variant(variant: str, seeds: int, episode_length: int):
+    """``(play, compile_s)``: ``play()`` runs one steady-state episode of ``variant`` and blocks.
+
+    ``variant`` is ``ours``, ``ours_sparse``, ``reference`` or the ``anchor`` (one call
+    plays ``episode_length`` anchor steps).
+    """
     import flax.linen as nn
     import jax
     import jax.numpy as jnp
@@ -63,12 +68,22 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
             x = nn.relu(nn.Dense(self.hidden_size)(x))
             return nn.Dense(self.num_actions)(x)
 
-    if variant == "adam_floor":
-        return adam_floor(seeds, episode_length, repeats)
     if variant == "anchor":
-        from anchor_dqn import time_anchor
+        from anchor_dqn import make_anchor
 
-        return time_anchor(episode_length, repeats, seeds)
+        init, run = make_anchor(episode_length)
+        state = {"carry": jax.jit(jax.vmap(init))(jax.random.split(jax.random.key(0), seeds))}
+        run_seeds = jax.jit(jax.vmap(run, in_axes=(0, None)), donate_argnums=0)
+        t0 = time.perf_counter()
+        state["carry"] = jax.block_until_ready(run_seeds(state["carry"], jnp.int32(0)))
+        compile_s, state["step"] = time.perf_counter() - t0, 1
+
+        def play_anchor():
+            first = jnp.int32(state["step"] * episode_length)
+            state["carry"] = jax.block_until_ready(run_seeds(state["carry"], first))
+            state["step"] += 1
+
+        return play_anchor, compile_s
     cfg = preset(
         "paper",
         num_episodes=1,
@@ -95,14 +110,29 @@ def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> 
     t0 = time.perf_counter()
     compiled = chunk(steady).lower(carry, jnp.int32(first)).compile()
     compile_s = time.perf_counter() - t0
-    carry, _ = compiled(carry, jnp.int32(first))  # warm-up
-    first += 1
-    jax.block_until_ready(carry)
-    best = float("inf")
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        carry, metrics = compiled(carry, jnp.int32(first + i))
+    state = {"carry": carry, "episode": first}
+
+    def play():
+        state["carry"], metrics = compiled(state["carry"], jnp.int32(state["episode"]))
         jax.block_until_ready(metrics)
+        state["episode"] += 1
+
+    play()  # warm-up
+    return play, compile_s
+
+
+def run_variant(variant: str, seeds: int, episode_length: int, repeats: int) -> dict:
+    if variant == "adam_floor":
+        return adam_floor(seeds, episode_length, repeats)
+    if variant == "anchor":
+        from anchor_dqn import time_anchor
+
+        return time_anchor(episode_length, repeats, seeds)
+    play, compile_s = prepare_variant(variant, seeds, episode_length)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        play()
         best = min(best, time.perf_counter() - t0)
     return {
         "variant": variant,

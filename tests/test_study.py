@@ -48,6 +48,23 @@ def test_the_panel_is_on_drops_no_tuning_run_used():
     assert "panel" not in {r.part for r in study.plan(_args())}  # asked for by name only
 
 
+def test_the_ablation_takes_back_one_change_of_tuned_at_a_time():
+    runs = {r.variant: r.config for r in study.plan(_args("--parts", "ablation"))}
+    tuned = runs.pop("tuned")
+    assert tuned.users_seed == study.ABLATION_DROP and len(runs) == 8
+    quick = study.preset("quick")
+    for name, config in runs.items():
+        changed = {k for k, v in config.to_dict().items() if k != "env" and v != tuned.to_dict()[k]}
+        changed |= {
+            f"env.{k}" for k, v in config.env.__dict__.items() if v != getattr(tuned.env, k)
+        }
+        if name == "without_800_episodes":  # with ε decaying over the first half again
+            assert config.num_episodes == quick.num_episodes
+            assert config.eps_decay == pytest.approx(quick.eps_decay)
+        else:
+            assert len(changed) == 1, (name, changed)
+
+
 def test_small_study_writes_csv_json_and_figure(tmp_path):
     pytest.importorskip("matplotlib")
     out = study.main(

@@ -1,6 +1,6 @@
 """``python -m train.study``: which DQN improvements get the learner to the optimum, measured.
 
-Four parts, each trained with ``--seeds`` seeds (one compiled program per
+Five parts, each trained with ``--seeds`` seeds (one compiled program per
 variant: the seeds are its vmap axis, and every variant gets its own wall time):
 
 * ``variants``: the paper's physics (2 drones × 2 users × 2 pilots, M = 100,
@@ -14,6 +14,8 @@ variant: the seeds are its vmap axis, and every variant gets its own wall time):
 * ``panel`` (only when asked for: ``--parts panel``): ``tuned`` and ``tuned_vdn`` on
   :data:`PANEL`, every entry on a user drop no tuning run used; run it with held-out
   seeds (``--seed 1000``), so that no number it reports was tuned on.
+* ``ablation`` (``--parts ablation``): ``tuned`` with one of its changes from the paper's
+  learner taken back at a time (:data:`ABLATION`), on held-out drop 11.
 
 Every run is measured against the best known value of its configuration: the
 exact lattice optimum where it can be enumerated, else best response
@@ -104,14 +106,29 @@ PANEL: dict[str, dict] = {
 }
 PANEL_VARIANTS = ("tuned", "tuned_vdn")
 
+#: The ablation: ``tuned`` with one of its eight changes from the paper's learner (on the
+#: ``quick`` schedule) taken back at a time, on a held-out drop (run with held-out seeds).
+ABLATION_DROP = 11
+ABLATION: dict[str, dict] = {
+    "tuned": {},
+    "without_800_episodes": {"num_episodes": 150, "chunk_episodes": 50},
+    "without_lr_3e-4": {"learning_rate": 1e-3},
+    "without_10k_memory": {"buffer_size": 1000},
+    "without_features": {"env": {"obs_mode": "index"}},
+    "without_own_users_reward": {"env": {"reward_mode": "team"}},
+    "without_own_users_power": {"env": {"power_action_scope": "all"}},
+    "without_double_dqn": {"double_dqn": False},
+    "without_3_step": {"n_step": 1},
+}
+
 #: Replay memories of the collapse part.
 COLLAPSE_BUFFERS = (1000, 10_000, 100_000)
 COLLAPSE_EPISODES = 300
 #: ε the paper's schedule reaches at its last episode (50 000 × 2000 steps, eq. (2)).
 PAPER_FINAL_EPSILON = 0.001 + 0.899 * math.exp(-4e-8 * 50_000 * 2000)
 
-PARTS = ("variants", "harder", "collapse", "panel")
-DEFAULT_PARTS = ("variants", "harder", "collapse")  # the panel is asked for by name
+PARTS = ("variants", "harder", "collapse", "panel", "ablation")
+DEFAULT_PARTS = ("variants", "harder", "collapse")  # panel and ablation: asked for by name
 
 COLUMNS = (
     "part",
@@ -150,6 +167,20 @@ def variant_config(variant: str, overrides: dict | None = None, **schedule) -> D
     return preset(base, env_overrides=env_overrides, **options, **schedule)
 
 
+def ablation_config(name: str, overrides: dict | None = None, **schedule) -> DQNConfig:
+    """``tuned`` with :data:`ABLATION` ``[name]`` taken back, on the ablation's drop.
+
+    Taking the 800 episodes back keeps ε's decay over the first half of the run.
+    """
+    options = _merge(ABLATION[name], overrides or {})
+    env_overrides = options.pop("env")
+    options = {**options, **schedule}
+    if "num_episodes" in options:
+        length = env_overrides.get("episode_length", preset("tuned").env.episode_length)
+        options["eps_decay"] = 5.0 / (0.5 * options["num_episodes"] * length)
+    return preset("tuned", env_overrides=env_overrides, users_seed=ABLATION_DROP, **options)
+
+
 def collapse_config(buffer_size: int, **schedule) -> DQNConfig:
     """The paper learner on a schedule whose ε ends where the paper's ends (0.0175)."""
     episodes = schedule.get("num_episodes", COLLAPSE_EPISODES)
@@ -180,6 +211,10 @@ def plan(args) -> list[Run]:
             for variant in args.panel_variants:
                 config = variant_config(variant, _merge(length, PANEL[name]), **schedule)
                 runs.append(Run("panel", name, variant, config))
+    if "ablation" in args.parts:
+        for name in args.ablation:
+            config = ablation_config(name, length, **schedule)
+            runs.append(Run("ablation", f"paper_drop_{ABLATION_DROP}", name, config))
     if "collapse" in args.parts:
         for buffer_size in COLLAPSE_BUFFERS:
             cfg = collapse_config(buffer_size, **schedule)
@@ -300,6 +335,7 @@ def _worker_command(args, index: int, partial: Path) -> list[str]:
     cmd += ["--parts", *args.parts, "--variants", *args.variants]
     cmd += ["--configurations", *args.configurations, "--harder-variants", *args.harder_variants]
     cmd += ["--panel", *args.panel, "--panel-variants", *args.panel_variants]
+    cmd += ["--ablation", *args.ablation]
     for flag, value in (("--episodes", args.episodes), ("--episode-length", args.episode_length)):
         if value is not None:
             cmd += [flag, str(value)]
@@ -390,6 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--harder-variants", nargs="+", choices=list(VARIANTS), default=list(HARDER_VARIANTS)
     )
     p.add_argument("--panel", nargs="+", choices=list(PANEL), default=list(PANEL))
+    p.add_argument("--ablation", nargs="+", choices=list(ABLATION), default=list(ABLATION))
     p.add_argument(
         "--panel-variants", nargs="+", choices=list(VARIANTS), default=list(PANEL_VARIANTS)
     )
