@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jaxuav
@@ -271,6 +271,8 @@ def test_same_key_same_trajectory_different_key_different():
     assert not np.array_equal(a[1], c[1])
 
 
+# Every example compiles a new size: half the profile's examples (6 by default, 50 slow).
+@settings(max_examples=max(4, settings.default.max_examples // 2))
 @given(
     st.integers(1, 4),
     st.integers(1, 5),

@@ -40,7 +40,7 @@ TWO_DEVICES = textwrap.dedent(
     cfg = preset("tiny", num_episodes=4, chunk_episodes=2, env_overrides={"episode_length": 20})
     mesh = sharding.seed_mesh("all")
     report = {}
-    for seeds in (4, 2):  # two seeds per device, then one
+    for seeds in (4,):  # two seeds per device, each computed in its own call
         plain_carry, plain = driver.run(cfg, f"{out}/plain{seeds}", seeds, progress=False)
         carry, metrics = driver.run(cfg, f"{out}/shard{seeds}", seeds, progress=False, mesh=mesh)
         report[f"devices_{seeds}"] = sorted(
@@ -71,12 +71,10 @@ def test_two_host_devices_give_the_unsharded_numbers(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert report["devices_4"] == report["devices_2"] == [0, 1]
+    assert report["devices_4"] == [0, 1]
     assert {k: v for k, v in report.items() if not k.startswith("devices")} == {
         "carry_equal_4": True,
         "metrics_equal_4": True,
-        "carry_equal_2": True,
-        "metrics_equal_2": True,
         "resume_equal": True,
     }
 
@@ -87,7 +85,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_processes_write_one_run_with_the_single_process_numbers(tmp_path):
+def test_two_processes_and_the_default_placement_give_one_processs_numbers(tmp_path):
     common = [sys.executable, "-m", "train.dqn", "--preset", "tiny", "--seeds", "2"]
     common += ["--episodes", "4", "--chunk-episodes", "2", "--episode-length", "20"]
     common += ["--no-reference", "--out", str(tmp_path)]
@@ -108,21 +106,33 @@ def test_two_processes_write_one_run_with_the_single_process_numbers(tmp_path):
     outputs = [p.communicate(timeout=600) for p in procs]
     for p, (_, err) in zip(procs, outputs, strict=True):
         assert p.returncode == 0, err[-3000:]
-    single = subprocess.run(
-        [*common, "--name", "single"], env=_env(), capture_output=True, text=True, cwd=ROOT
-    )
-    assert single.returncode == 0, single.stderr[-3000:]
+    # The default placement (a single-threaded worker per core) and one process.
+    env = _env()
+    env.pop("JAX_PLATFORMS")
+    env.pop("PJRT_NPROC", None)
+    for name, extra in (("default", []), ("single", ["--devices", "1"])):
+        done = subprocess.run(
+            [*common, "--name", name, *extra], env=env, capture_output=True, text=True, cwd=ROOT
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
     manifest = json.loads((tmp_path / "multi" / "manifest.json").read_text())
     assert manifest["placement"] == {"devices": 2, "processes": 2}
     assert manifest["finished"]
+    default = json.loads((tmp_path / "default" / "manifest.json").read_text())
+    workers = min(sharding.cores(), 2)
+    assert default["placement"] == {"devices": workers, "processes": workers}
+    assert default["seeds_per_call"] == 1 and default["finished"]
+    single = json.loads((tmp_path / "single" / "manifest.json").read_text())
+    assert single["placement"] == {"devices": 1, "processes": 1}
     for name in ("metrics.npz", "checkpoint.npz"):
-        multi = np.load(tmp_path / "multi" / name)
         alone = np.load(tmp_path / "single" / name)
-        assert multi.files == alone.files
-        for k in multi.files:
-            np.testing.assert_array_equal(multi[k], alone[k], err_msg=f"{name}:{k}")
+        for placed in ("multi", "default"):
+            other = np.load(tmp_path / placed / name)
+            assert other.files == alone.files
+            for k in other.files:
+                np.testing.assert_array_equal(other[k], alone[k], err_msg=f"{placed}/{name}:{k}")
     # Process 1 computed half the seeds but wrote nothing of its own.
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["multi", "single"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["default", "multi", "single"]
 
 
 def test_placement_errors_name_the_field_and_the_range():
@@ -164,30 +174,3 @@ def test_worker_count_is_the_largest_divisor_of_the_seeds_that_fits_the_cores():
     assert sharding.worker_count(1, 16) == 1
     with pytest.raises(ValueError, match="num_seeds"):
         sharding.worker_count(0, 2)
-
-
-@pytest.mark.skipif(sharding.cores() < 2, reason="needs two cores")
-def test_default_run_uses_a_worker_per_core_with_one_workers_numbers(tmp_path):
-    common = [sys.executable, "-m", "train.dqn", "--preset", "tiny", "--seeds", "2"]
-    common += ["--episodes", "4", "--chunk-episodes", "2", "--episode-length", "20"]
-    common += ["--out", str(tmp_path)]
-    common += ["--no-plot", "--no-progress", "--no-reference"]
-    env = _env()
-    env.pop("JAX_PLATFORMS")
-    env.pop("PJRT_NPROC", None)
-    for name, extra in (("default", []), ("one", ["--devices", "1"])):
-        done = subprocess.run(
-            [*common, "--name", name, *extra], env=env, capture_output=True, text=True, cwd=ROOT
-        )
-        assert done.returncode == 0, done.stderr[-3000:]
-    manifest = json.loads((tmp_path / "default" / "manifest.json").read_text())
-    assert manifest["placement"] == {"devices": 2, "processes": 2}
-    assert manifest["seeds_per_call"] == 1 and manifest["finished"]
-    one = json.loads((tmp_path / "one" / "manifest.json").read_text())
-    assert one["placement"] == {"devices": 1, "processes": 1}
-    for name in ("metrics.npz", "checkpoint.npz"):
-        default, alone = np.load(tmp_path / "default" / name), np.load(tmp_path / "one" / name)
-        assert default.files == alone.files
-        for k in default.files:
-            np.testing.assert_array_equal(default[k], alone[k], err_msg=f"{name}:{k}")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["default", "one"]

@@ -1,7 +1,5 @@
 """Team learners: VDN's shared-out targets by hand, and one step against a joint-loss reference."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -58,8 +56,8 @@ def test_a_joint_sample_draws_the_same_slots_for_every_drone():
     assert not (apart == apart[:1]).all()
 
 
-def _config(optimizer, obs_mode, **options):
-    env = jaxuav.EnvConfig(lattice_spacing_m=125.0, episode_length=30, obs_mode=obs_mode)
+def _config(optimizer, obs_mode, env=None, **options):
+    env = env or jaxuav.EnvConfig(lattice_spacing_m=125.0, episode_length=30, obs_mode=obs_mode)
     return DQNConfig(
         env=env,
         hidden_size=16,
@@ -141,11 +139,16 @@ def test_one_vdn_step_equals_adam_on_the_joint_loss(optimizer, obs_mode, count, 
 
 
 def test_vdn_stores_the_team_reward_and_trains_end_to_end():
-    cfg = dataclasses.replace(_config("adam", "index"), num_episodes=2)
+    cfg = _config(
+        "adam",
+        "index",
+        env=jaxuav.EnvConfig(lattice_spacing_m=125.0, episode_length=30, reward_mode="per_agent"),
+    )
     carry, metrics = jax.jit(L.make_train(cfg))(jax.random.key(0))
-    assert np.isfinite(np.asarray(metrics["loss"])).all()
-    stored = np.asarray(carry.memory.data.reward)  # [A, capacity]
+    assert np.isfinite(np.asarray(metrics["loss"])).all() and np.all(
+        np.asarray(metrics["loss"]) > 0
+    )
+    stored = np.asarray(carry.memory.data.reward)  # [A, capacity]: the team's, not each drone's
     np.testing.assert_array_equal(stored[0], stored[1])
-    iql = dataclasses.replace(cfg, learner="iql")
-    _, iql_metrics = jax.jit(L.make_train(iql))(jax.random.key(0))
-    assert not np.array_equal(np.asarray(metrics["loss"]), np.asarray(iql_metrics["loss"]))
+    own = np.asarray(metrics["episode_reward"])  # [episodes, A]: each drone's own users
+    np.testing.assert_allclose(own.sum(-1), np.asarray(metrics["team_reward"]), rtol=1e-5)
