@@ -1,7 +1,8 @@
 """End-to-end throughput of `python -m train.dqn` with one seed and with several.
 
 Runs the command of docs/benchmarks.md ("Both cores") in a fresh process per setting
-and prints JSON with steps/s = seeds x episodes x steps per episode / wall time:
+and prints JSON with steps/s = seeds x episodes x steps per episode / wall time, and the
+seconds process 0 spent in XLA compilation (``JAX_LOG_COMPILES``):
 
 * ``seeds1_one_thread``: ``--seeds 1`` under ``PJRT_NPROC=1`` (the reference);
 * ``seedsS_default``: ``--seeds S`` with the default placement (one single-threaded
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -27,16 +29,23 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str]) -> float:
+COMPILED = re.compile(r"Finished XLA compilation of .* in ([0-9.]+) sec")
+
+
+def timed_run(
+    seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str]
+) -> tuple[float, float]:
+    """``(wall s, XLA compile s of process 0)`` of one run of the command."""
     env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
-    env.update(extra_env, PYTHONPATH=str(ROOT))
+    env.update(extra_env, PYTHONPATH=str(ROOT), JAX_LOG_COMPILES="1")
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "train.dqn", "--preset", "paper", "--seeds", str(seeds)]
         cmd += ["--episodes", str(episodes), "--chunk-episodes", str(chunk), "--no-reference"]
         cmd += ["--no-plot", "--no-progress", "--out", out, "--name", "run", *flags]
         start = time.perf_counter()
-        subprocess.run(cmd, env=env, check=True, capture_output=True, cwd=ROOT)
-        return time.perf_counter() - start
+        done = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True, cwd=ROOT)
+        wall = time.perf_counter() - start
+    return wall, sum(float(s) for s in COMPILED.findall(done.stderr))
 
 
 def main(argv=None) -> dict:
@@ -55,9 +64,15 @@ def main(argv=None) -> dict:
         settings.append((f"seeds{args.seeds}_one_device", args.seeds, {}, ["--devices", "1"]))
     rows = []
     for name, seeds, extra_env, flags in settings:
-        wall = timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags)
+        wall, compile_s = timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags)
         rows.append(
-            {"setting": name, "seeds": seeds, "wall_s": wall, "steps_per_s": seeds * steps / wall}
+            {
+                "setting": name,
+                "seeds": seeds,
+                "wall_s": wall,
+                "steps_per_s": seeds * steps / wall,
+                "xla_compile_s_process_0": compile_s,
+            }
         )
     for row in rows:
         row["ratio_vs_seeds1_one_thread"] = row["steps_per_s"] / rows[0]["steps_per_s"]
