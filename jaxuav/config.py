@@ -30,9 +30,11 @@ MU_MODES = ("error_all", "strict")
 BETA_CONVENTIONS = ("power", "literal")
 PILOT_POWER_MODES = ("data", "max")
 REWARD_MODES = ("team", "per_agent")
-OBS_MODES = ("index", "features")
+OBS_MODES = ("index", "features", "relative")
 POWER_ACTION_SCOPES = ("all", "own_users")
 START_MODES = ("corners", "random")
+USER_MODES = ("fixed", "per_episode")
+DROP_MODES = ("lattice", "uniform")
 
 
 #: States, steps and counts are int32 inside the compiled programs.
@@ -68,12 +70,20 @@ class EnvConfig:
       pilot_power: ``"data"`` (ρ = p, default, A8) or ``"max"`` (ρ = p_max on active streams).
       reward_mode: ``"team"`` (default, every agent gets the network sum) or
         ``"per_agent"`` (streams of the users each drone serves).
-      obs_mode: ``"index"`` (the paper's one-hot state as an int32 index) or
-        ``"features"`` (a compact float vector, see :func:`jaxuav.env.observation_size`).
+      obs_mode: ``"index"`` (the paper's one-hot state as an int32 index),
+        ``"features"`` (a compact float vector, see :func:`jaxuav.env.observation_size`)
+        or ``"relative"`` (``"features"`` plus the offsets to every user and every other
+        drone: a drone that sees where its users are, beyond the paper).
       power_action_scope: ``"all"`` (default) or ``"own_users"`` (power actions on
         users a drone does not serve are no-ops).
       start: ``"corners"`` (fixed distinct start points from params, A17) or
         ``"random"`` (each reset draws distinct lattice points from its key).
+      users: ``"fixed"`` (default, the paper's: the drop of ``params.user_xy_m`` for the
+        whole run) or ``"per_episode"`` (beyond the paper: every reset draws a new drop
+        from its key, kept in the state; ``params.user_xy_m`` is then unused).
+      drop: how a ``"per_episode"`` drop is drawn (:func:`jaxuav.drops.sample_drop`):
+        ``"lattice"`` (distinct lattice points, as :func:`default_params` draws them) or
+        ``"uniform"`` (independent and uniform in the area).
     """
 
     num_uavs: int = 2
@@ -90,6 +100,8 @@ class EnvConfig:
     obs_mode: str = "index"
     power_action_scope: str = "all"
     start: str = "corners"
+    users: str = "fixed"
+    drop: str = "lattice"
 
     def __post_init__(self):
         for name in ("num_uavs", "num_users", "num_pilots", "episode_length"):
@@ -128,6 +140,15 @@ class EnvConfig:
         require_choice("obs_mode", self.obs_mode, OBS_MODES)
         require_choice("power_action_scope", self.power_action_scope, POWER_ACTION_SCOPES)
         require_choice("start", self.start, START_MODES)
+        require_choice("users", self.users, USER_MODES)
+        require_choice("drop", self.drop, DROP_MODES)
+        if self.users == "per_episode" and self.drop == "lattice":
+            require(
+                self.num_users <= self.num_cells,
+                "num_users",
+                self.num_users,
+                f"<= {self.num_cells} lattice points for users='per_episode', drop='lattice'",
+            )
         if self.start == "random":
             require(
                 self.num_uavs <= self.num_cells,

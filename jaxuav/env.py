@@ -17,7 +17,14 @@ One step, for every drone ``a`` acting in index order:
   cell, cursor user and pilot and that stream's level (A14; a network gathers
   a weight row instead of multiplying a one-hot vector). ``"features"`` mode
   is ``[x/area, y/area, onehot(g), onehot(w), L/n]`` (float, size
-  ``2 + |G| + |W| + |G||W|``), all in ``[0, 1]``.
+  ``2 + |G| + |W| + |G||W|``), all in ``[0, 1]``. ``"relative"`` mode (beyond the
+  paper) is ``"features"`` followed by ``[(u_g - q_a) / area for every user g,
+  (q_b - q_a) / area for every other drone b]`` (each an ``(x, y)`` pair, in
+  ``[-1, 1]``; size ``"features" + 2|G| + 2(|A| - 1)``): a drone sees where every user
+  and every other drone is, and (through the levels) each user's pilot and level.
+* **users**: one drop for the whole run (``users="fixed"``, ``params.user_xy_m``), or a
+  new drop at every reset (``users="per_episode"``, kept in ``state.user_xy_m`` and
+  reported in ``info["user_xy_m"]``).
 * **episode**: ``episode_length`` steps, ended by truncation, never termination.
 
 :func:`step` auto-resets: when ``truncated`` it returns the reset state and
@@ -48,6 +55,7 @@ from flax import struct
 
 from jaxuav import physics
 from jaxuav.config import EnvConfig, EnvParams, default_params, float_dtype, level_power_w
+from jaxuav.drops import sample_drop
 from jaxuav.spaces import Box, Discrete
 
 # N, S, E, W as (dx, dy) lattice steps.
@@ -64,24 +72,35 @@ class EnvState:
       power_level: ``[num_users, num_pilots]`` int32 level ``L`` in ``0..n`` (0 = off).
       cursor: ``[num_uavs, 2]`` int32 ``(user, pilot)`` each drone last acted on.
       time: ``[]`` int32 steps taken in this episode.
+      user_xy_m: ``[num_users, 2]`` m, this episode's drop with ``users="per_episode"``;
+        ``None`` with ``users="fixed"``, where the drop is ``params.user_xy_m`` (so the
+        paper's state, and its checkpoints, are unchanged).
     """
 
     uav_cell: jax.Array
     power_level: jax.Array
     cursor: jax.Array
     time: jax.Array
+    user_xy_m: jax.Array | None = None
 
 
 def observation_size(cfg: EnvConfig) -> int:
-    """Length of one drone's ``"features"`` observation."""
-    return 2 + cfg.num_users + cfg.num_pilots + cfg.num_streams
+    """Length of one drone's float observation (``"features"`` or ``"relative"``)."""
+    features = 2 + cfg.num_users + cfg.num_pilots + cfg.num_streams
+    if cfg.obs_mode == "relative":
+        return features + 2 * cfg.num_users + 2 * (cfg.num_uavs - 1)
+    return features
 
 
 def observation_space(cfg: EnvConfig) -> Discrete | Box:
-    """One drone's observation space: ``Discrete(num_states)`` or ``Box(0, 1, (F,))``."""
+    """One drone's observation space: ``Discrete(num_states)``, or a ``Box`` of floats.
+
+    ``"features"`` lies in ``[0, 1]``; ``"relative"`` in ``[-1, 1]`` (its offsets).
+    """
     if cfg.obs_mode == "index":
         return Discrete(cfg.num_states)
-    return Box(0.0, 1.0, (observation_size(cfg),))
+    low = -1.0 if cfg.obs_mode == "relative" else 0.0
+    return Box(low, 1.0, (observation_size(cfg),))
 
 
 def action_space(cfg: EnvConfig) -> Discrete:
@@ -94,8 +113,37 @@ def uav_xy_m(state: EnvState, cfg: EnvConfig) -> jax.Array:
     return state.uav_cell.astype(float_dtype()) * cfg.lattice_spacing_m
 
 
-def observe(state: EnvState, cfg: EnvConfig) -> jax.Array:
-    """Per-drone observations: ``[num_uavs]`` int32 (index) or ``[num_uavs, F]`` float."""
+def users_xy_m(state: EnvState, params: EnvParams | None) -> jax.Array:
+    """This episode's drop ``[num_users, 2]`` m: the state's, else ``params.user_xy_m``."""
+    if state.user_xy_m is not None:
+        return state.user_xy_m
+    if params is None:
+        raise ValueError("the drop is params.user_xy_m (users='fixed'): pass params")
+    return params.user_xy_m
+
+
+def relative_offsets(state: EnvState, user_xy_m: jax.Array, cfg: EnvConfig) -> jax.Array:
+    """Each drone's offsets ``[num_uavs, 2G + 2(A-1)]`` in ``[-1, 1]``, over ``area_m``.
+
+    First ``(x_g - x_a, y_g - y_a)`` for every user ``g``, then the same for every other
+    drone in index order (drone ``a`` itself left out).
+    """
+    dtype = float_dtype()
+    xy = uav_xy_m(state, cfg)
+    to_users = (user_xy_m[None, :, :] - xy[:, None, :]) / cfg.area_m  # [A, G, 2]
+    to_uavs = (xy[None, :, :] - xy[:, None, :]) / cfg.area_m  # [A, A, 2]
+    others = np.array([[b for b in range(cfg.num_uavs) if b != a] for a in range(cfg.num_uavs)])
+    to_others = jnp.take_along_axis(to_uavs, others.reshape(cfg.num_uavs, -1, 1), axis=1)
+    return jnp.concatenate(
+        [to_users.reshape(cfg.num_uavs, -1), to_others.reshape(cfg.num_uavs, -1)], axis=1
+    ).astype(dtype)
+
+
+def observe(state: EnvState, cfg: EnvConfig, params: EnvParams | None = None) -> jax.Array:
+    """Per-drone observations: ``[num_uavs]`` int32 (index) or ``[num_uavs, F]`` float.
+
+    ``"relative"`` needs the drop: the state's, or ``params.user_xy_m`` (pass ``params``).
+    """
     g, w = state.cursor[:, 0], state.cursor[:, 1]
     under_cursor = jax.vmap(_stream_mask, in_axes=(0, 0, None))(g, w, cfg)  # [A, G, W]
     level = jnp.sum(jnp.where(under_cursor, state.power_level, 0), axis=(1, 2))
@@ -106,26 +154,34 @@ def observe(state: EnvState, cfg: EnvConfig) -> jax.Array:
     dtype = float_dtype()
     position = state.uav_cell.astype(dtype) / (cfg.lattice_side - 1)
     levels = state.power_level.reshape(-1).astype(dtype) / cfg.num_power_levels
-    return jnp.concatenate(
-        [
-            position,
-            jax.nn.one_hot(g, cfg.num_users, dtype=dtype),
-            jax.nn.one_hot(w, cfg.num_pilots, dtype=dtype),
-            jnp.broadcast_to(levels, (cfg.num_uavs, cfg.num_streams)),
-        ],
-        axis=1,
-    )
+    features = [
+        position,
+        jax.nn.one_hot(g, cfg.num_users, dtype=dtype),
+        jax.nn.one_hot(w, cfg.num_pilots, dtype=dtype),
+        jnp.broadcast_to(levels, (cfg.num_uavs, cfg.num_streams)),
+    ]
+    if cfg.obs_mode == "relative":
+        features.append(relative_offsets(state, users_xy_m(state, params), cfg))
+    return jnp.concatenate(features, axis=1)
 
 
 def reset_env(key: jax.Array, params: EnvParams, cfg: EnvConfig) -> tuple[jax.Array, EnvState]:
     """Start an episode: drones at their start points, every power level off, cursors at (0, 0).
 
-    Users are part of ``params`` and never move (docs/model.md §5). With
-    ``cfg.start == "random"`` the drones start on distinct lattice points drawn from ``key``.
+    Users never move within an episode. With ``cfg.users == "fixed"`` (the paper's) they
+    stand on ``params.user_xy_m`` for the whole run (docs/model.md §5); with
+    ``"per_episode"`` the reset draws a new drop from ``key``
+    (:func:`jaxuav.drops.sample_drop`) and keeps it in the state, so the auto-reset of
+    :func:`step` starts every episode on a new drop. With ``cfg.start == "random"`` the
+    drones start on distinct lattice points drawn from ``key``.
 
     Returns:
       ``(obs, state)``.
     """
+    user_xy_m = None
+    if cfg.users == "per_episode":  # the fixed path keeps its key (and its numbers)
+        key, key_drop = jax.random.split(key)
+        user_xy_m = sample_drop(key_drop, cfg)
     if cfg.start == "random":
         flat = jax.random.choice(key, cfg.num_cells, (cfg.num_uavs,), replace=False)
         cell = jnp.stack([flat % cfg.lattice_side, flat // cfg.lattice_side], axis=-1)
@@ -136,8 +192,9 @@ def reset_env(key: jax.Array, params: EnvParams, cfg: EnvConfig) -> tuple[jax.Ar
         power_level=jnp.zeros((cfg.num_users, cfg.num_pilots), jnp.int32),
         cursor=jnp.zeros((cfg.num_uavs, 2), jnp.int32),
         time=jnp.zeros((), jnp.int32),
+        user_xy_m=user_xy_m,
     )
-    return observe(state, cfg), state
+    return observe(state, cfg, params), state
 
 
 def apply_actions(
@@ -154,7 +211,7 @@ def apply_actions(
     uav_cell = jnp.clip(state.uav_cell + step_xy, 0, cfg.lattice_side - 1)
     is_power = delta != 0
     if cfg.power_action_scope == "own_users":
-        beta = _gains(uav_xy_m(state, cfg), params, cfg)
+        beta = _gains(uav_xy_m(state, cfg), users_xy_m(state, params), params, cfg)
         is_power &= physics.associate(beta)[user] == jnp.arange(cfg.num_uavs)
         delta = delta * is_power
 
@@ -165,7 +222,7 @@ def apply_actions(
         target = _stream_mask(user[agent], pilot[agent], cfg)
         level = jnp.where(target, jnp.clip(level + delta[agent], 0, cfg.num_power_levels), level)
     cursor = jnp.where(is_power[:, None], jnp.stack([user, pilot], axis=-1), state.cursor)
-    return EnvState(uav_cell=uav_cell, power_level=level, cursor=cursor, time=state.time)
+    return state.replace(uav_cell=uav_cell, power_level=level, cursor=cursor)
 
 
 def as_action_index(action, cfg: EnvConfig) -> jax.Array:
@@ -212,8 +269,8 @@ def _stream_mask(user: jax.Array, pilot: jax.Array, cfg: EnvConfig) -> jax.Array
     )
 
 
-def _gains(xy_m: jax.Array, params: EnvParams, cfg: EnvConfig) -> jax.Array:
-    return physics.gains(xy_m, params.user_xy_m, params, cfg.beta_convention)
+def _gains(xy_m: jax.Array, user_xy_m: jax.Array, params: EnvParams, cfg: EnvConfig):
+    return physics.gains(xy_m, user_xy_m, params, cfg.beta_convention)
 
 
 def network_reward(state: EnvState, params: EnvParams, cfg: EnvConfig) -> dict[str, jax.Array]:
@@ -224,7 +281,7 @@ def network_reward(state: EnvState, params: EnvParams, cfg: EnvConfig) -> dict[s
     ``team_reward []`` and ``agent_reward [A]`` (per ``cfg.reward_mode``).
     """
     xy_m = uav_xy_m(state, cfg)
-    beta = _gains(xy_m, params, cfg)
+    beta = _gains(xy_m, users_xy_m(state, params), params, cfg)
     association = physics.associate(beta)
     requested_w = level_power_w(state.power_level, params, cfg)
     power_w = physics.apply_power_budget(requested_w, params.p_max_w)
@@ -277,7 +334,9 @@ def step_env(
     out = network_reward(state, params, cfg)
     info = {k: v for k, v in out.items() if k != "agent_reward"}
     info["uav_xy_m"] = uav_xy_m(state, cfg)
-    return observe(state, cfg), state, out["agent_reward"], jnp.zeros((), bool), info
+    if state.user_xy_m is not None:
+        info["user_xy_m"] = state.user_xy_m
+    return observe(state, cfg, params), state, out["agent_reward"], jnp.zeros((), bool), info
 
 
 def reset(key: jax.Array, params: EnvParams, cfg: EnvConfig) -> tuple[jax.Array, EnvState]:

@@ -234,14 +234,14 @@ def test_every_config_field_has_a_generated_flag():
     import dataclasses
 
     from train.dqn import build_parser, config_from_args
-    from train.flags import config_fields
+    from train.flags import config_fields, flag_name
 
     base = preset("quick")
     for cls, source in ((jaxuav.EnvConfig, base.env), (type(base), base)):
         for field in config_fields(cls):
             default = getattr(source, field.name)
             value = _other_value(field.name, default)
-            flag = "--" + field.name.replace("_", "-")
+            flag = flag_name(field.name)
             if isinstance(value, bool):
                 argv = [flag if value else "--no-" + flag[2:]]
             else:

@@ -24,6 +24,9 @@ CONFIGS = {
     ),
     "paper-index": jaxuav.EnvConfig(episode_length=12),
     "paper-features": jaxuav.EnvConfig(episode_length=12, obs_mode="features"),
+    "any-drop-relative": jaxuav.EnvConfig(
+        episode_length=12, obs_mode="relative", users="per_episode"
+    ),
 }
 
 

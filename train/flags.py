@@ -35,6 +35,8 @@ CHOICES = {
     "obs_mode": env_config.OBS_MODES,
     "power_action_scope": env_config.POWER_ACTION_SCOPES,
     "start": env_config.START_MODES,
+    "users": env_config.USER_MODES,
+    "drop": env_config.DROP_MODES,
     "eps_schedule": dqn_config.EPS_SCHEDULES,
     "target_update_unit": dqn_config.TARGET_UPDATE_UNITS,
     "optimizer": dqn_config.OPTIMIZERS,
@@ -69,8 +71,17 @@ def config_fields(cls) -> list[dataclasses.Field]:
     return [f for f in dataclasses.fields(cls) if f.name != "env"]
 
 
+#: Fields whose ``--field-name`` another flag already holds (``--users`` is ``num_users``).
+RENAMED = {"users": "--user-drops"}
+
+
+def flag_name(field: str) -> str:
+    """The generated flag of a config field: ``--field-name``, or its :data:`RENAMED` one."""
+    return RENAMED.get(field, "--" + field.replace("_", "-"))
+
+
 def _add(group, field: dataclasses.Field, docs: dict[str, str]) -> None:
-    names = ["--" + field.name.replace("_", "-")]
+    names = [flag_name(field.name)]
     if field.name in ALIASES:
         names.append(ALIASES[field.name])
     kwargs = {"dest": field.name, "default": None, "help": docs.get(field.name)}

@@ -25,7 +25,7 @@ import numpy as np
 from gymnasium import spaces
 
 from jaxuav.config import EnvConfig, EnvParams
-from jaxuav.env import observation_size
+from jaxuav.env import observation_size, observation_space
 from jaxuav.wrappers.host import RENDER_MODES, HostEnv, check_render_mode
 
 ENV_ID = "jaxuav/UAVMIMO-v0"
@@ -68,8 +68,8 @@ class GymnasiumEnv(gymnasium.Env):
                 else spaces.Discrete(cfg.num_states)
             )
         else:
-            width = observation_size(cfg)
-            self.observation_space = spaces.Box(0.0, 1.0, (cfg.num_uavs * width,), np.float32)
+            width, low = observation_size(cfg), observation_space(cfg).low
+            self.observation_space = spaces.Box(low, 1.0, (cfg.num_uavs * width,), np.float32)
 
     def _observation(self, obs: np.ndarray):
         if self.cfg.obs_mode == "index":

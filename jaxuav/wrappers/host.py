@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from jaxuav.config import EnvConfig, EnvParams, default_params, validate_params
-from jaxuav.env import network_reward, reset_env, step_env, uav_xy_m
+from jaxuav.env import network_reward, reset_env, step_env, uav_xy_m, users_xy_m
 from jaxuav.render import render_rgb
 
 #: ``info`` entries passed on to the adapters' callers, as numpy arrays.
@@ -101,7 +101,7 @@ class HostEnv:
             raise RuntimeError("render() called before reset()")
         return render_rgb(
             np.asarray(self._uav_xy_m(self.state)),
-            np.asarray(self.params.user_xy_m),
+            np.asarray(users_xy_m(self.state, self.params)),  # this episode's drop
             np.asarray(self._association(self.state, self.params)),
             self.cfg,
             size,

@@ -41,7 +41,14 @@ from jaxmarl.environments.multi_agent_env import MultiAgentEnv
 from jaxmarl.environments.spaces import Box, Discrete
 
 from jaxuav.config import EnvConfig, EnvParams, default_params
-from jaxuav.env import EnvState, as_action_index, observation_size, observe, reset_env
+from jaxuav.env import (
+    EnvState,
+    as_action_index,
+    observation_size,
+    observation_space,
+    observe,
+    reset_env,
+)
 from jaxuav.env import step_env as core_step_env
 
 
@@ -77,8 +84,9 @@ class JaxMARLEnv(MultiAgentEnv):
         self.one_hot = one_hot and cfg.obs_mode == "index"
         self.final_observation = final_observation
         self.agents = [f"uav_{a}" for a in range(cfg.num_uavs)]
-        if cfg.obs_mode == "features":
-            observation = Box(0.0, 1.0, (observation_size(cfg),), jnp.float32)
+        if cfg.obs_mode != "index":
+            low = observation_space(cfg).low
+            observation = Box(low, 1.0, (observation_size(cfg),), jnp.float32)
         elif self.one_hot:
             observation = Box(0.0, 1.0, (cfg.num_states,), jnp.float32)
         else:
@@ -108,7 +116,7 @@ class JaxMARLEnv(MultiAgentEnv):
         return self._as_dict(self._per_agent_obs(obs)), state
 
     def get_obs(self, state: EnvState) -> dict:
-        return self._as_dict(self._per_agent_obs(observe(state, self.cfg)))
+        return self._as_dict(self._per_agent_obs(observe(state, self.cfg, self.params)))
 
     def step_env(self, key: jax.Array, state: EnvState, actions: dict):
         missing = [agent for agent in self.agents if agent not in actions]

@@ -17,7 +17,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from jaxuav.config import EnvConfig, EnvParams
-from jaxuav.env import observation_size
+from jaxuav.env import observation_size, observation_space
 from jaxuav.wrappers.host import RENDER_MODES, HostEnv, check_render_mode
 
 
@@ -45,8 +45,8 @@ class UAVParallelEnv(ParallelEnv):
         if cfg.obs_mode == "index":
             observation = spaces.Discrete(cfg.num_states)
         else:
-            width = observation_size(cfg)
-            observation = spaces.Box(0.0, 1.0, (width,), np.float32)
+            width, low = observation_size(cfg), observation_space(cfg).low
+            observation = spaces.Box(low, 1.0, (width,), np.float32)
         self._observation_spaces = {a: observation for a in self.possible_agents}
         self._action_spaces = {a: spaces.Discrete(cfg.num_actions) for a in self.possible_agents}
 
