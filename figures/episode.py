@@ -67,9 +67,7 @@ def draw(trace: dict, users_xy_m, area_m: float, p_max_w: float, levels: int, li
             colour = COLOURS[a % len(COLOURS)]
             path = uav_xy[: step + 1, a]
             ax_map.plot(path[:, 0], path[:, 1], color=colour, alpha=0.5)
-            ax_map.scatter(
-                *path[-1], marker="^", s=120, color=colour, label=f"drone {a}", zorder=3
-            )
+            ax_map.scatter(*path[-1], marker="^", s=120, color=colour, label=f"drone {a}", zorder=3)
         ax_map.legend(loc="upper left", bbox_to_anchor=(0, -0.12), ncol=num_uavs, frameon=False)
         ax_reward.clear()
         ax_reward.plot(np.arange(1, step + 2), team[: step + 1], color="black")
