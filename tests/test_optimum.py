@@ -89,6 +89,22 @@ def test_r3_exact_lattice_optimum(mu_mode, value_ref):
         assert xy == [(0.0, 0.0), (100.0, 100.0)]
 
 
+def test_exact_optima_of_a_batch_of_drops_are_each_drops_own():
+    cfg = jaxuav.EnvConfig(lattice_spacing_m=125.0, num_power_levels=2)
+    params = jaxuav.make_params(cfg, R2_USERS)
+    drops = np.array([R2_USERS, [[0.0, 0.0], [500.0, 500.0]], [[250.0, 250.0], [250.0, 375.0]]])
+    batch = optimum.exact_lattice_optima(params, cfg, drops, chunk_size=7)
+    assert batch["team_reward"].shape == (3,) and batch["uav_xy_m"].shape == (3, 2, 2)
+    for d, users in enumerate(drops):
+        alone = optimum.exact_lattice_optimum(jaxuav.make_params(cfg, users), cfg, chunk_size=7)
+        assert batch["team_reward"][d] == pytest.approx(alone["team_reward"], rel=1e-6)
+        # Its positions and levels give that value in the environment.
+        cell = jax.numpy.asarray(batch["uav_xy_m"][d] / cfg.lattice_spacing_m, jax.numpy.int32)
+        level = jax.numpy.asarray(batch["power_level"][d])
+        value = optimum.team_reward_at(cell, level, jaxuav.make_params(cfg, users), cfg)
+        assert float(value) == pytest.approx(batch["team_reward"][d], rel=1e-6)
+
+
 def test_exact_optimum_in_float64_and_bounded_by_the_relaxed_value():
     with x64(True):
         cfg = jaxuav.EnvConfig()

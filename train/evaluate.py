@@ -3,6 +3,8 @@
 Loads ``params.msgpack`` (or, for an unfinished run, the last checkpoint) and
 plays ``--episodes`` episodes per seed with ε = 0, printing JSON with the mean
 team reward per step per seed and the final drone positions and power levels.
+``--drops N --drops-seed S`` plays each seed on ``N`` user drops drawn from ``S`` instead,
+each against its own optimum (:mod:`train.drop_eval`).
 """
 
 from __future__ import annotations
@@ -162,9 +164,17 @@ def main(argv=None) -> dict:
         type=int,
         help="use the run's own ε schedule at this episode (e.g. 50000 for a projection)",
     )
+    p.add_argument(
+        "--drops",
+        type=int,
+        help="play one greedy episode on each of this many user drops instead (train.drop_eval)",
+    )
+    p.add_argument("--drops-seed", type=int, default=0, help="the key the drops are drawn from")
     args = p.parse_args(argv)
     if not 1 <= args.episodes <= 10_000:
         fail(f"--episodes {args.episodes} is out of range: allowed an integer in [1, 10000]")
+    if args.drops is not None:
+        return _main_drops(args)
     try:
         load_params(args.run_dir)  # every run file is checked before the rollout compiles
         epsilon = args.epsilon
@@ -180,6 +190,23 @@ def main(argv=None) -> dict:
         fail(str(err))
     with file_errors_as_one_line():
         result = evaluate(args.run_dir, args.episodes, epsilon)
+    print(json.dumps(result))
+    return result
+
+
+def _main_drops(args) -> dict:
+    from train.drop_eval import MAX_DROPS, evaluate_on_drops
+
+    if not 1 <= args.drops <= MAX_DROPS:
+        fail(f"--drops {args.drops} is out of range: allowed an integer in [1, {MAX_DROPS}]")
+    if not 0 <= args.drops_seed <= 2**32 - 1:
+        fail(f"--drops-seed {args.drops_seed} is out of range: allowed [0, {2**32 - 1}]")
+    try:
+        load_params(args.run_dir)
+    except ValueError as err:
+        fail(str(err))
+    with file_errors_as_one_line():
+        result = evaluate_on_drops(args.run_dir, args.drops, args.drops_seed)
     print(json.dumps(result))
     return result
 

@@ -9,6 +9,7 @@
 
 from jaxuav.optimum.exact import (
     MAX_ENUMERATION,
+    exact_lattice_optima,
     exact_lattice_optimum,
     lattice_candidates,
     team_reward_at,
@@ -28,6 +29,7 @@ __all__ = [
     "best_partition",
     "best_response",
     "best_single_drone_position",
+    "exact_lattice_optima",
     "exact_lattice_optimum",
     "gradient_ascent",
     "lattice_candidates",
