@@ -4,12 +4,13 @@ Loads ``params.msgpack`` (or, for an unfinished run, the last checkpoint) and
 plays ``--episodes`` episodes per seed with ε = 0, printing JSON with the mean
 team reward per step per seed and the final drone positions and power levels.
 ``--drops N --drops-seed S`` plays each seed on ``N`` user drops drawn from ``S`` instead,
-each against its own optimum (:mod:`train.drop_eval`).
+each against its own optimum (:func:`evaluate_on_drops`).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -19,10 +20,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import jaxuav
+from jaxuav import optimum
+from jaxuav.drops import sample_drops
 from train import driver, io
 from train.errors import fail, file_errors_as_one_line
 from train.learner import epsilon as dqn_epsilon
 from train.learner import epsilon_greedy, make_env, make_network
+from train.references import EXACT_LIMIT
 
 #: Seed of the key every evaluation plays with (``train.evaluate``, ``train.sweep``).
 EVALUATION_SEED = 12345
@@ -149,6 +154,66 @@ def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict
     return out
 
 
+# --------------------------------------------------------------- held-out user drops
+# ``--drops N --drops-seed S``: every seed's greedy policy for one episode on each of N
+# drops drawn from ``jax.random.key(S)`` (:func:`jaxuav.drops.sample_drops`, the config's
+# ``drop`` mode), each drop held fixed for its episode, from the configuration's own start
+# points, and each against its own reference: the exact lattice optimum where it can be
+# enumerated (:func:`jaxuav.optimum.exact_lattice_optima`, vmapped over the drops), else
+# best response (one search per drop). A key is held out when no training run drew from
+# it; on a small lattice a drawn drop can still coincide with one a run trained on (two
+# users on 121 points make 7 260 drops), which ``drop="uniform"`` rules out.
+
+MAX_DROPS = 4096
+
+
+def drop_references(env_cfg, env_params, drops: np.ndarray) -> tuple[str, np.ndarray]:
+    """``(name, per-step value [D])`` of each drop's best known value."""
+    if optimum.lattice_candidates(env_cfg) <= EXACT_LIMIT:
+        exact = optimum.exact_lattice_optima(env_params, env_cfg, drops)
+        return "exact_lattice", np.asarray(exact["team_reward"])
+    values = [
+        optimum.best_response(env_params.replace(user_xy_m=users), env_cfg, jax.random.key(0))[
+            "team_reward"
+        ]
+        for users in np.asarray(drops)
+    ]
+    return "best_response", np.asarray(values)
+
+
+def evaluate_on_drops(run_dir, num_drops: int, drops_seed: int) -> dict:
+    """Every seed's settled greedy value on every drop, against each drop's reference."""
+    config, manifest, params = load_params(run_dir)
+    env_cfg = dataclasses.replace(config.env, users="fixed")  # one drop per episode, held
+    env = jaxuav.UAVEnv(env_cfg)
+    _, env_params = make_env(config)
+    drops = np.asarray(sample_drops(jax.random.key(drops_seed), env_cfg, num_drops))
+    num_seeds = manifest["num_seeds"]
+    keys = jax.random.split(jax.random.key(EVALUATION_SEED), num_seeds)
+
+    def settled(policy, key, users):
+        team = rollout(config, env, env_params.replace(user_xy_m=users), policy, key)[0]
+        return team[-1]
+
+    per_drop = jax.vmap(settled, in_axes=(None, None, 0))
+    final = np.asarray(jax.jit(jax.vmap(per_drop, in_axes=(0, 0, None)))(params, keys, drops))
+    reference, values = drop_references(env_cfg, env_params, drops)
+    fraction = final / values[None, :]
+    return {
+        "run_dir": str(run_dir),
+        "num_drops": num_drops,
+        "drops_seed": drops_seed,
+        "drop": env_cfg.drop,
+        "reference": reference,
+        "reference_per_step_per_drop": values.tolist(),
+        "greedy_final_per_step_per_drop": final.tolist(),
+        "greedy_final_fraction_per_drop": fraction.tolist(),
+        "greedy_final_fraction_min_per_seed": fraction.min(axis=1).tolist(),
+        "greedy_final_fraction_mean_per_seed": fraction.mean(axis=1).tolist(),
+        "user_xy_m_per_drop": drops.tolist(),
+    }
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dir", type=Path)
@@ -167,7 +232,7 @@ def main(argv=None) -> dict:
     p.add_argument(
         "--drops",
         type=int,
-        help="play one greedy episode on each of this many user drops instead (train.drop_eval)",
+        help="play one greedy episode on each of this many user drops instead",
     )
     p.add_argument("--drops-seed", type=int, default=0, help="the key the drops are drawn from")
     args = p.parse_args(argv)
@@ -195,8 +260,6 @@ def main(argv=None) -> dict:
 
 
 def _main_drops(args) -> dict:
-    from train.drop_eval import MAX_DROPS, evaluate_on_drops
-
     if not 1 <= args.drops <= MAX_DROPS:
         fail(f"--drops {args.drops} is out of range: allowed an integer in [1, {MAX_DROPS}]")
     if not 0 <= args.drops_seed <= 2**32 - 1:

@@ -73,7 +73,7 @@ STUDY = OutputKind(
     "train.study",
     "study.json",
     ("args", "runs"),
-    ("study.json", "study.csv", "study.png"),
+    ("study.json", "study.csv", "study.png", "panel.png"),
     hidden=r"\..+\.[A-Za-z0-9_]+\.tmp|\.worker-\d+\.json",
 )
 
