@@ -115,3 +115,24 @@ def test_bad_study_arguments_fail_before_any_work(tmp_path, capsys):
         study.main(["--seeds", "0", "--out", str(tmp_path)])
     assert exit_info.value.code == 2 and "seeds=0 is out of range" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_a_stopped_study_keeps_the_runs_it_finished(tmp_path, monkeypatch):
+    runs = study.plan(_args("--parts", "variants", "--variants", "features", "tuned"))
+    calls = []
+
+    def measure(run, args, cache):
+        if calls:
+            raise KeyboardInterrupt  # stopped during the second run
+        calls.append(run.variant)
+        return [{"variant": run.variant}], {"variant": run.variant}
+
+    monkeypatch.setattr(study, "measure", measure)
+    partial = tmp_path / ".worker-0.json"
+    with pytest.raises(KeyboardInterrupt):
+        study.measure_each(runs, _args(), partial)
+    import json
+
+    assert json.loads(partial.read_text()) == [
+        {"rows": [{"variant": "features"}], "record": {"variant": "features"}}
+    ]

@@ -357,8 +357,10 @@ def measure_all(runs: list[Run], args, out_dir: Path) -> list[tuple[list[dict], 
     dispatch-bound loop (docs/benchmarks.md).
     """
     if args.workers == 1:
-        cache: dict = {}
-        return [measure(run, args, cache) for run in runs]
+        partial = out_dir / ".worker-0.json"
+        results = measure_each(runs, args, partial)
+        partial.unlink()
+        return results
     partials = [out_dir / f".worker-{k}.json" for k in range(args.workers)]
     env = dict(os.environ, PJRT_NPROC="1")
     procs = [
@@ -376,11 +378,23 @@ def measure_all(runs: list[Run], args, out_dir: Path) -> list[tuple[list[dict], 
     return results
 
 
-def run_worker(args) -> None:
-    runs = plan(args)[args.worker_index :: args.workers]
+def measure_each(runs: list[Run], args, partial: Path) -> list[tuple[list[dict], dict]]:
+    """Every run's rows and record; ``partial`` holds the finished ones after each run.
+
+    A study stopped part-way thus keeps the runs it finished in its directory (the
+    hidden ``.worker-k.json``, which ``--overwrite`` may replace).
+    """
     cache: dict = {}
-    results = [measure(run, args, cache) for run in runs]
-    io.atomic_write_json(args.partial, [{"rows": r, "record": rec} for r, rec in results])
+    results: list = []
+    io.atomic_write_json(partial, results)
+    for run in runs:
+        results.append(measure(run, args, cache))
+        io.atomic_write_json(partial, [{"rows": r, "record": rec} for r, rec in results])
+    return results
+
+
+def run_worker(args) -> None:
+    measure_each(plan(args)[args.worker_index :: args.workers], args, args.partial)
 
 
 def run_study(args) -> dict:
