@@ -1,5 +1,7 @@
 """``train.evaluate RUN --drops N``: every seed on held-out drops, each against its optimum."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -49,3 +51,24 @@ def test_bad_drop_flags_name_the_flag(run, extra, culprit, capsys):
         evaluate.main([str(run), *extra])
     err = capsys.readouterr().err.strip()
     assert exit_info.value.code == 2 and len(err.splitlines()) == 1 and culprit in err, err
+
+
+def test_the_drops_figure_and_table_from_a_written_result(run, tmp_path, capsys):
+    figures = pytest.importorskip("figures.drops")
+    out = tmp_path / "heldout.json"
+    result = evaluate.main([str(run), "--drops", "4", "--drops-seed", "7", "--out", str(out)])
+    assert json.loads(out.read_text()) == json.loads(json.dumps(result))
+    learned = np.asarray(result["greedy_final_uav_xy_m_per_drop"])
+    best = np.asarray(result["reference_uav_xy_m_per_drop"])
+    assert learned.shape == (2, 4, 2, 2) and best.shape == (4, 2, 2)
+    assert ((learned >= 0) & (learned <= result["area_m"])).all()
+    capsys.readouterr()
+    png = figures.main([str(out), "--seed", "1", "--table"])
+    assert png == out.with_suffix(".png") and png.stat().st_size > 0
+    table = capsys.readouterr().out
+    fraction = np.asarray(result["greedy_final_fraction_per_drop"])
+    assert f"| all | {100 * fraction.mean():.1f} % | {100 * fraction.min():.1f} % |" in table
+    assert figures.three_drops(np.array([0.5, 0.9, 0.1, 0.7])) == [2, 3, 1]
+    with pytest.raises(SystemExit) as exit_info:  # an existing file is never replaced
+        evaluate.main([str(run), "--drops", "4", "--out", str(out)])
+    assert exit_info.value.code == 2 and f"--out {out}" in capsys.readouterr().err

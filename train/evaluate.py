@@ -167,18 +167,18 @@ def evaluate(run_dir: Path, num_episodes: int = 1, epsilon: float = 0.0) -> dict
 MAX_DROPS = 4096
 
 
-def drop_references(env_cfg, env_params, drops: np.ndarray) -> tuple[str, np.ndarray]:
-    """``(name, per-step value [D])`` of each drop's best known value."""
+def drop_references(env_cfg, env_params, drops: np.ndarray) -> tuple[str, np.ndarray, np.ndarray]:
+    """``(name, per-step value [D], drone positions [D, A, 2] m)`` of each drop's best
+    known value."""
     if optimum.lattice_candidates(env_cfg) <= EXACT_LIMIT:
         exact = optimum.exact_lattice_optima(env_params, env_cfg, drops)
-        return "exact_lattice", np.asarray(exact["team_reward"])
-    values = [
-        optimum.best_response(env_params.replace(user_xy_m=users), env_cfg, jax.random.key(0))[
-            "team_reward"
-        ]
+        return "exact_lattice", np.asarray(exact["team_reward"]), np.asarray(exact["uav_xy_m"])
+    found = [
+        optimum.best_response(env_params.replace(user_xy_m=users), env_cfg, jax.random.key(0))
         for users in np.asarray(drops)
     ]
-    return "best_response", np.asarray(values)
+    values = np.asarray([f["team_reward"] for f in found])
+    return "best_response", values, np.asarray([f["uav_xy_m"] for f in found])
 
 
 def evaluate_on_drops(run_dir, num_drops: int, drops_seed: int) -> dict:
@@ -192,18 +192,20 @@ def evaluate_on_drops(run_dir, num_drops: int, drops_seed: int) -> dict:
     keys = jax.random.split(jax.random.key(EVALUATION_SEED), num_seeds)
 
     def settled(policy, key, users):
-        team = rollout(config, env, env_params.replace(user_xy_m=users), policy, key)[0]
-        return team[-1]
+        team, xy, _ = rollout(config, env, env_params.replace(user_xy_m=users), policy, key)
+        return team[-1], xy
 
     per_drop = jax.vmap(settled, in_axes=(None, None, 0))
-    final = np.asarray(jax.jit(jax.vmap(per_drop, in_axes=(0, 0, None)))(params, keys, drops))
-    reference, values = drop_references(env_cfg, env_params, drops)
+    final, final_xy = jax.jit(jax.vmap(per_drop, in_axes=(0, 0, None)))(params, keys, drops)
+    final, final_xy = np.asarray(final), np.asarray(final_xy)
+    reference, values, reference_xy = drop_references(env_cfg, env_params, drops)
     fraction = final / values[None, :]
     return {
         "run_dir": str(run_dir),
         "num_drops": num_drops,
         "drops_seed": drops_seed,
         "drop": env_cfg.drop,
+        "area_m": env_cfg.area_m,
         "reference": reference,
         "reference_per_step_per_drop": values.tolist(),
         "greedy_final_per_step_per_drop": final.tolist(),
@@ -211,6 +213,8 @@ def evaluate_on_drops(run_dir, num_drops: int, drops_seed: int) -> dict:
         "greedy_final_fraction_min_per_seed": fraction.min(axis=1).tolist(),
         "greedy_final_fraction_mean_per_seed": fraction.mean(axis=1).tolist(),
         "user_xy_m_per_drop": drops.tolist(),
+        "greedy_final_uav_xy_m_per_drop": final_xy.tolist(),
+        "reference_uav_xy_m_per_drop": reference_xy.tolist(),
     }
 
 
@@ -235,9 +239,12 @@ def main(argv=None) -> dict:
         help="play one greedy episode on each of this many user drops instead",
     )
     p.add_argument("--drops-seed", type=int, default=0, help="the key the drops are drawn from")
+    p.add_argument("--out", type=Path, help="also write the JSON to this new file (atomically)")
     args = p.parse_args(argv)
     if not 1 <= args.episodes <= 10_000:
         fail(f"--episodes {args.episodes} is out of range: allowed an integer in [1, 10000]")
+    if args.out is not None and (args.out.exists() or not args.out.parent.is_dir()):
+        fail(f"--out {args.out}: allowed a new file in an existing directory")
     if args.drops is not None:
         return _main_drops(args)
     try:
@@ -255,7 +262,13 @@ def main(argv=None) -> dict:
         fail(str(err))
     with file_errors_as_one_line():
         result = evaluate(args.run_dir, args.episodes, epsilon)
+    return _report(result, args.out)
+
+
+def _report(result: dict, out: Path | None) -> dict:
     print(json.dumps(result))
+    if out is not None:
+        io.atomic_write_json(out, result)
     return result
 
 
@@ -270,8 +283,7 @@ def _main_drops(args) -> dict:
         fail(str(err))
     with file_errors_as_one_line():
         result = evaluate_on_drops(args.run_dir, args.drops, args.drops_seed)
-    print(json.dumps(result))
-    return result
+    return _report(result, args.out)
 
 
 if __name__ == "__main__":
