@@ -12,7 +12,7 @@ from train import dqn, evaluate
 RUN = ["--preset", "tiny", "--uavs", "2", "--users", "2", "--pilots", "2", "--levels", "2"]
 RUN += ["--lattice-spacing", "125", "--obs-mode", "relative", "--user-drops", "per_episode"]
 RUN += ["--seeds", "2", "--episodes", "2", "--chunk-episodes", "2", "--episode-length", "20"]
-RUN += ["--no-plot", "--no-progress", "--no-reference"]
+RUN += ["--no-plot", "--no-progress"]  # references asked for, and refused: see below
 
 
 @pytest.fixture(scope="module")
@@ -23,6 +23,8 @@ def run(tmp_path_factory):
 
 
 def test_every_seed_on_every_drop_against_that_drops_exact_optimum(run):
+    # One drop's references would mislabel a run over drops: train.dqn writes none.
+    assert not (run / "benchmarks.json").exists() and (run / "params.msgpack").exists()
     result = evaluate.main([str(run), "--drops", "3", "--drops-seed", "1000"])
     final = np.asarray(result["greedy_final_per_step_per_drop"])
     reference = np.asarray(result["reference_per_step_per_drop"])
@@ -72,3 +74,15 @@ def test_the_drops_figure_and_table_from_a_written_result(run, tmp_path, capsys)
     with pytest.raises(SystemExit) as exit_info:  # an existing file is never replaced
         evaluate.main([str(run), "--drops", "4", "--out", str(out)])
     assert exit_info.value.code == 2 and f"--out {out}" in capsys.readouterr().err
+
+
+def test_the_any_drop_preset_is_tuned_over_drops_with_users_in_view():
+    from train.config import preset
+
+    tuned, any_drop = preset("tuned"), preset("any-drop")
+    changed = {k for k, v in any_drop.to_dict().items() if k != "env" and v != tuned.to_dict()[k]}
+    env = {k for k, v in any_drop.env.__dict__.items() if v != getattr(tuned.env, k)}
+    assert changed == {"batch_size"} and env == {"users", "obs_mode"}
+    assert (any_drop.env.users, any_drop.env.obs_mode) == ("per_episode", "relative")
+    parsed = dqn.config_from_args(dqn.build_parser().parse_args(["--preset", "any-drop"]))
+    assert parsed == any_drop

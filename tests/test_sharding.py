@@ -90,49 +90,52 @@ def test_two_processes_and_the_default_placement_give_one_processs_numbers(tmp_p
     common += ["--episodes", "4", "--chunk-episodes", "2", "--episode-length", "20"]
     common += ["--no-reference", "--out", str(tmp_path)]
     common += ["--no-plot", "--no-progress"]
-    address = f"127.0.0.1:{_free_port()}"
-    procs = [
-        subprocess.Popen(
-            [*common, "--name", "multi", "--coordinator", address, "--num-processes", "2"]
-            + ["--process-id", str(i)],
-            env=_env(),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=ROOT,
-        )
-        for i in range(2)
-    ]
-    outputs = [p.communicate(timeout=600) for p in procs]
-    for p, (_, err) in zip(procs, outputs, strict=True):
-        assert p.returncode == 0, err[-3000:]
-    # The default placement (a single-threaded worker per core) and one process.
+    # The default placement is a single-threaded worker per core: on two cores or more it
+    # is two jax.distributed processes, each the same command with --process-id k, so it
+    # tests the multi-process path itself. On one core the processes are started by hand.
+    workers = min(sharding.cores(), 2)
+    placed = "default" if workers == 2 else "multi"
+    if placed == "multi":
+        address = f"127.0.0.1:{_free_port()}"
+        procs = [
+            subprocess.Popen(
+                [*common, "--name", "multi", "--coordinator", address, "--num-processes", "2"]
+                + ["--process-id", str(i)],
+                env=_env(),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                cwd=ROOT,
+            )
+            for i in range(2)
+        ]
+        outputs = [p.communicate(timeout=600) for p in procs]
+        for p, (_, err) in zip(procs, outputs, strict=True):
+            assert p.returncode == 0, err[-3000:]
     env = _env()
     env.pop("JAX_PLATFORMS")
     env.pop("PJRT_NPROC", None)
-    for name, extra in (("default", []), ("single", ["--devices", "1"])):
+    runs = (("default", []), ("single", ["--devices", "1"]))
+    for name, extra in runs if placed == "default" else runs[1:]:
         done = subprocess.run(
             [*common, "--name", name, *extra], env=env, capture_output=True, text=True, cwd=ROOT
         )
         assert done.returncode == 0, done.stderr[-3000:]
-    manifest = json.loads((tmp_path / "multi" / "manifest.json").read_text())
+    manifest = json.loads((tmp_path / placed / "manifest.json").read_text())
     assert manifest["placement"] == {"devices": 2, "processes": 2}
     assert manifest["finished"]
-    default = json.loads((tmp_path / "default" / "manifest.json").read_text())
-    workers = min(sharding.cores(), 2)
-    assert default["placement"] == {"devices": workers, "processes": workers}
-    assert default["seeds_per_call"] == 1 and default["finished"]
+    if placed == "default":
+        assert manifest["seeds_per_call"] == 1
     single = json.loads((tmp_path / "single" / "manifest.json").read_text())
     assert single["placement"] == {"devices": 1, "processes": 1}
     for name in ("metrics.npz", "checkpoint.npz"):
         alone = np.load(tmp_path / "single" / name)
-        for placed in ("multi", "default"):
-            other = np.load(tmp_path / placed / name)
-            assert other.files == alone.files
-            for k in other.files:
-                np.testing.assert_array_equal(other[k], alone[k], err_msg=f"{placed}/{name}:{k}")
+        other = np.load(tmp_path / placed / name)
+        assert other.files == alone.files
+        for k in other.files:
+            np.testing.assert_array_equal(other[k], alone[k], err_msg=f"{placed}/{name}:{k}")
     # Process 1 computed half the seeds but wrote nothing of its own.
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["default", "multi", "single"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([placed, "single"])
 
 
 def test_placement_errors_name_the_field_and_the_range():

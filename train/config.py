@@ -310,11 +310,25 @@ def _tuned() -> DQNConfig:
     )
 
 
+def _any_drop() -> DQNConfig:
+    # Beyond the paper: one policy for every user drop (docs/study.md). ``tuned`` with a
+    # new drop at every reset and observations that see the users and the other drones
+    # (offsets), so that what is learned is where to fly given the users, not where
+    # this drop's users stand. A minibatch of 64: a policy over drops is a function of the
+    # users' offsets, which 10 transitions a step fit too noisily (docs/study.md).
+    return dataclasses.replace(
+        _tuned(),
+        env=dataclasses.replace(_tuned().env, users="per_episode", obs_mode="relative"),
+        batch_size=64,
+    )
+
+
 PRESETS = {
     "paper": DQNConfig,  # Figure 1: 2 drones, 2 users, 2 pilots, M = 100, n = 3, Table II
     "quick": _quick,
     "tiny": _tiny,
-    "tuned": _tuned,  # beyond the paper: every seed to the optimum (docs/study.md)
+    "tuned": _tuned,  # beyond the paper: the study's chosen learner (docs/study.md)
+    "any-drop": _any_drop,  # beyond the paper: one policy for every user drop
 }
 
 

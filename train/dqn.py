@@ -306,6 +306,9 @@ def _checked(args, given: set[str], mesh):
     return config, run_dir
 
 
+_DROPS_HINT = "measure the policy with python -m train.evaluate RUN --drops 32 --drops-seed S"
+
+
 def _saved_benchmarks(run_dir: Path):
     """A resumed run's ``benchmarks.json``; ``None`` (recompute) if missing or damaged."""
     path = Path(run_dir) / "benchmarks.json"
@@ -335,7 +338,10 @@ def _main(args, given: set[str], t0) -> dict:
     if jax.process_index() == 0:
         signals.set_message(_resume_line(run_dir))
     bench = None
-    if sharding.is_writer() and not args.no_reference:
+    if config.env.users == "per_episode" and sharding.is_writer() and not args.no_reference:
+        # One drop's optimum says nothing about a run whose users move every episode.
+        _log(f"no reference values: users={config.env.users!r}; {_DROPS_HINT}")
+    elif sharding.is_writer() and not args.no_reference:
         bench = _saved_benchmarks(run_dir) if args.resume is not None else None
         if bench is None:  # a resumed run printed its targets when it started
             bench = benchmarks(config, log=None if args.no_progress else _log)
