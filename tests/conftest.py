@@ -26,6 +26,11 @@ from hypothesis import settings  # noqa: E402
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+# Start the backend now. train.dqn's default placement starts a worker process per core
+# only in an interpreter whose backend has not started; without this, whichever test
+# first calls the CLI in a fresh xdist worker would turn that worker into a two-process
+# jax.distributed run. The placement's own tests start fresh interpreters.
+jax.devices()
 
 try:  # the [figures] extra; the tests that draw skip without it
     import matplotlib
