@@ -46,6 +46,8 @@ def test_the_panel_is_on_drops_no_tuning_run_used():
     assert vdn.learner == "vdn" and vdn.env.num_uavs == 3 and vdn.env.num_pilots == 4
     assert by_name[("paper_drop_11", "tuned")].learner == "iql"
     assert "panel" not in {r.part for r in study.plan(_args())}  # asked for by name only
+    index = study.variant_config("tuned_index", study.PANEL["paper_drop_12"])
+    assert index == study.variant_config("tuned", {"users_seed": 12, "env": {"obs_mode": "index"}})
 
 
 def test_the_ablation_takes_back_one_change_of_tuned_at_a_time():

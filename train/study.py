@@ -73,9 +73,12 @@ VARIANTS: dict[str, dict | None] = {
     "features_own_users_reward": {"env": {"obs_mode": "features", "reward_mode": "per_agent"}},
     "tuned": None,
     "tuned_vdn": {"learner": "vdn"},  # tuned with value decomposition (train.team)
+    # tuned on the paper's one-hot state: the ablation's best on its drop (11), so
+    # measured on the panel's other drops only.
+    "tuned_index": {"env": {"obs_mode": "index"}},
 }
 #: Variants built on the ``tuned`` preset rather than on ``quick``.
-ON_TUNED = ("tuned", "tuned_vdn")
+ON_TUNED = ("tuned", "tuned_vdn", "tuned_index")
 
 #: Harder configurations (overrides of the 2 × 2 × 2 paper physics).
 HARDER: dict[str, dict] = {
