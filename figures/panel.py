@@ -66,6 +66,8 @@ def markdown_table(runs: list[dict]) -> str:
 
 def plot_panel(runs: list[dict], out: Path) -> Path:
     names = list(dict.fromkeys(r["configuration"] for r in runs))
+    if len(names) == 1:  # one configuration (an ablation): one bar per variant
+        return _plot_variants(runs, names[0], out)
     variants = list(dict.fromkeys(r["variant"] for r in runs))
     fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(names) + 2), 4.5))
     width = 0.8 / len(variants)
@@ -86,6 +88,27 @@ def plot_panel(runs: list[dict], out: Path) -> Path:
         f"held-out seeds and drops: {len(runs[0]['greedy_final_fraction_per_seed'])} seeds each"
     )
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=len(variants) + 2, fontsize=8)
+    fig.tight_layout()
+    io.atomic_write_bytes(out, _png(fig))
+    plt.close(fig)
+    return out
+
+
+def _plot_variants(runs: list[dict], configuration: str, out: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(runs) + 2), 4.5))
+    for i, r in enumerate(runs):
+        settled = np.asarray(r["greedy_final_fraction_per_seed"])
+        ax.bar(i, settled.mean(), 0.7, alpha=0.6, color="C0")
+        ax.scatter(np.full(len(settled), i), settled, s=10, color="k", zorder=3)
+    ax.axhline(0.97, color="k", ls="--", lw=0.8, label="97 %")
+    ax.set_xticks(range(len(runs)), [r["variant"] for r in runs], rotation=25, ha="right")
+    ax.set(ylim=(0, 1.05), ylabel="greedy settled value / best known value")
+    ax.set_title(
+        f"{configuration} (drop {runs[0]['users_seed']}), held-out seeds: bar the mean, "
+        "dots the seeds",
+        fontsize=9,
+    )
+    ax.legend(fontsize=8)
     fig.tight_layout()
     io.atomic_write_bytes(out, _png(fig))
     plt.close(fig)

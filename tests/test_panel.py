@@ -40,3 +40,11 @@ def test_a_study_without_panel_runs_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         panel.main([str(path)])
     assert exit_info.value.code == 2 and "no panel" in capsys.readouterr().err
+
+
+def test_an_ablation_of_one_configuration_draws_a_bar_per_variant(tmp_path):
+    runs = [_run("paper_drop_11", name, [0.9, 0.8]) for name in ("tuned", "without_features")]
+    path = tmp_path / "ablation.json"
+    path.write_text(json.dumps({"runs": [{**r, "part": "ablation"} for r in runs]}))
+    out = panel.main([str(path), "--out", str(tmp_path / "a.png")])
+    assert out.stat().st_size > 0
