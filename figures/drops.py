@@ -21,7 +21,7 @@ matplotlib.use("agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from figures.panel import _png  # noqa: E402
+from figures.panel import save_png  # noqa: E402
 from train import io  # noqa: E402
 from train.errors import fail, file_errors_as_one_line  # noqa: E402
 
@@ -107,9 +107,7 @@ def plot_drops(result: dict, out: Path, seed: int = 0) -> Path:
         fontsize=10,
     )
     fig.tight_layout()
-    io.atomic_write_bytes(out, _png(fig))
-    plt.close(fig)
-    return out
+    return save_png(fig, out)
 
 
 def main(argv=None) -> Path:

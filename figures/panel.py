@@ -89,9 +89,7 @@ def plot_panel(runs: list[dict], out: Path) -> Path:
     )
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=len(variants) + 2, fontsize=8)
     fig.tight_layout()
-    io.atomic_write_bytes(out, _png(fig))
-    plt.close(fig)
-    return out
+    return save_png(fig, out)
 
 
 def _plot_variants(runs: list[dict], configuration: str, out: Path) -> Path:
@@ -110,17 +108,18 @@ def _plot_variants(runs: list[dict], configuration: str, out: Path) -> Path:
     )
     ax.legend(fontsize=8)
     fig.tight_layout()
-    io.atomic_write_bytes(out, _png(fig))
-    plt.close(fig)
-    return out
+    return save_png(fig, out)
 
 
-def _png(fig) -> bytes:
+def save_png(fig, out: Path) -> Path:
+    """Write ``fig`` to ``out`` as a PNG, atomically, and close it."""
     import io as stdio
 
     buffer = stdio.BytesIO()
     fig.savefig(buffer, format="png", dpi=110)
-    return buffer.getvalue()
+    io.atomic_write_bytes(out, buffer.getvalue())
+    plt.close(fig)
+    return out
 
 
 def main(argv=None):

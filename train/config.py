@@ -316,9 +316,10 @@ def _any_drop() -> DQNConfig:
     # (offsets), so that what is learned is where to fly given the users, not where
     # this drop's users stand. A minibatch of 64: a policy over drops is a function of the
     # users' offsets, which 10 transitions a step fit too noisily (docs/study.md).
+    tuned = _tuned()
     return dataclasses.replace(
-        _tuned(),
-        env=dataclasses.replace(_tuned().env, users="per_episode", obs_mode="relative"),
+        tuned,
+        env=dataclasses.replace(tuned.env, users="per_episode", obs_mode="relative"),
         batch_size=64,
     )
 

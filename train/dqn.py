@@ -338,10 +338,11 @@ def _main(args, given: set[str], t0) -> dict:
     if jax.process_index() == 0:
         signals.set_message(_resume_line(run_dir))
     bench = None
-    if config.env.users == "per_episode" and sharding.is_writer() and not args.no_reference:
+    references = sharding.is_writer() and not args.no_reference
+    if references and config.env.users == "per_episode":
         # One drop's optimum says nothing about a run whose users move every episode.
         _log(f"no reference values: users={config.env.users!r}; {_DROPS_HINT}")
-    elif sharding.is_writer() and not args.no_reference:
+    elif references:
         bench = _saved_benchmarks(run_dir) if args.resume is not None else None
         if bench is None:  # a resumed run printed its targets when it started
             bench = benchmarks(config, log=None if args.no_progress else _log)
