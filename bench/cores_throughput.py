@@ -1,8 +1,9 @@
 """End-to-end throughput of `python -m train.dqn` with one seed and with several.
 
 Runs the command of docs/benchmarks.md ("Both cores") in a fresh process per setting
-and prints JSON with steps/s = seeds x episodes x steps per episode / wall time, and the
-seconds process 0 spent in XLA compilation (``JAX_LOG_COMPILES``):
+and prints JSON with steps/s = seeds x episodes x steps per episode / wall time, the
+seconds process 0 spent in XLA compilation (``JAX_LOG_COMPILES``, with each program
+over a second named) and when each chunk ended (from process 0's progress bar):
 
 * ``seeds1_one_thread``: ``--seeds 1`` under ``PJRT_NPROC=1`` (the reference);
 * ``seedsS_default``: ``--seeds S`` with the default placement (one single-threaded
@@ -29,23 +30,41 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-COMPILED = re.compile(r"Finished XLA compilation of .* in ([0-9.]+) sec")
+COMPILED = re.compile(r"Finished XLA compilation of (.*) in ([0-9.]+) sec")
+#: The progress bar's line at a chunk's end: episodes done and its own elapsed seconds.
+CHUNK_END = re.compile(rb"\] (\d+)/\d+ episodes .*?\| +([0-9.]+) s \|")
 
 
-def timed_run(
-    seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str]
-) -> tuple[float, float]:
-    """``(wall s, XLA compile s of process 0)`` of one run of the command."""
+def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str]) -> dict:
+    """Wall seconds of one run of the command, process 0's compilations and chunk ends.
+
+    ``chunk_end_s``: seconds from the start of the command to the end of each chunk (as
+    process 0's progress bar reports it), so the difference of two is one chunk's time.
+    """
     env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
     env.update(extra_env, PYTHONPATH=str(ROOT), JAX_LOG_COMPILES="1")
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "train.dqn", "--preset", "paper", "--seeds", str(seeds)]
         cmd += ["--episodes", str(episodes), "--chunk-episodes", str(chunk), "--no-reference"]
-        cmd += ["--no-plot", "--no-progress", "--out", out, "--name", "run", *flags]
+        cmd += ["--no-plot", "--out", out, "--name", "run", *flags]
         start = time.perf_counter()
-        done = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True, cwd=ROOT)
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        stderr, ends = b"", []
+        while block := proc.stderr.read1(65536):
+            now = time.perf_counter() - start
+            for match in CHUNK_END.finditer(block):
+                ends.append((int(match[1]), now))
+            stderr += block
         wall = time.perf_counter() - start
-    return wall, sum(float(s) for s in COMPILED.findall(done.stderr))
+        if proc.wait() != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed:\n{stderr.decode()[-3000:]}")
+    compiles = [(name, float(sec)) for name, sec in COMPILED.findall(stderr.decode())]
+    return {
+        "wall_s": wall,
+        "xla_compile_s_process_0": sum(sec for _, sec in compiles),
+        "xla_compile_s_over_1s": [[name, sec] for name, sec in compiles if sec > 1.0],
+        "chunk_end_s": [[done, t] for done, t in ends],
+    }
 
 
 def main(argv=None) -> dict:
@@ -64,16 +83,9 @@ def main(argv=None) -> dict:
         settings.append((f"seeds{args.seeds}_one_device", args.seeds, {}, ["--devices", "1"]))
     rows = []
     for name, seeds, extra_env, flags in settings:
-        wall, compile_s = timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags)
-        rows.append(
-            {
-                "setting": name,
-                "seeds": seeds,
-                "wall_s": wall,
-                "steps_per_s": seeds * steps / wall,
-                "xla_compile_s_process_0": compile_s,
-            }
-        )
+        timed = timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags)
+        row = {"setting": name, "seeds": seeds, "steps_per_s": seeds * steps / timed["wall_s"]}
+        rows.append({**row, **timed})
     for row in rows:
         row["ratio_vs_seeds1_one_thread"] = row["steps_per_s"] / rows[0]["steps_per_s"]
     import jax
