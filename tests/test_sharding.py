@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from train import dqn as cli
 from train import sharding
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -112,15 +113,17 @@ def test_two_processes_and_the_default_placement_give_one_processs_numbers(tmp_p
         outputs = [p.communicate(timeout=600) for p in procs]
         for p, (_, err) in zip(procs, outputs, strict=True):
             assert p.returncode == 0, err[-3000:]
-    env = _env()
-    env.pop("JAX_PLATFORMS")
-    env.pop("PJRT_NPROC", None)
-    runs = (("default", []), ("single", ["--devices", "1"]))
-    for name, extra in runs if placed == "default" else runs[1:]:
+    if placed == "default":
+        env = _env()
+        env.pop("JAX_PLATFORMS")
+        env.pop("PJRT_NPROC", None)
         done = subprocess.run(
-            [*common, "--name", name, *extra], env=env, capture_output=True, text=True, cwd=ROOT
+            [*common, "--name", "default"], env=env, capture_output=True, text=True, cwd=ROOT
         )
         assert done.returncode == 0, done.stderr[-3000:]
+    # The reference in this interpreter (its backend has started, so one process): the
+    # same program as process 0's, which the suite's compilation cache then holds.
+    cli.main([*common[3:], "--name", "single", "--devices", "1"])
     manifest = json.loads((tmp_path / placed / "manifest.json").read_text())
     assert manifest["placement"] == {"devices": 2, "processes": 2}
     assert manifest["finished"]

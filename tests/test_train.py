@@ -216,9 +216,10 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path, capsys):
 
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):
-    # The fewest steps that still kill mid-chunk: chunks of 2 x 300 steps, killed after
-    # the second. One process (--devices 1), so that SIGKILL leaves no worker behind.
-    argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "20", "--chunk-episodes", "2"]
+    # The fewest steps that still kill mid-run: chunks of 2 x 300 steps (long enough for
+    # the 20 ms poll below to see each one), killed after the second of five. One process
+    # (--devices 1), so that SIGKILL leaves no worker behind.
+    argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "10", "--chunk-episodes", "2"]
     argv += ["--episode-length", "300", "--no-plot", "--no-reference", "--devices", "1"]
     argv += ["--out", str(tmp_path)]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -243,7 +244,7 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert 4 <= done < 20, f"the run was not killed mid-way (episodes_done={done})"
+    assert 4 <= done < 10, f"the run was not killed mid-way (episodes_done={done})"
     cli.main(["--resume", str(tmp_path / "killed"), "--no-plot", "--no-progress"])
     cli.main([*argv, "--name", "straight", "--no-progress"])
     killed = np.load(tmp_path / "killed" / "metrics.npz")
