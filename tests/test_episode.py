@@ -6,11 +6,12 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from figures import episode  # noqa: E402
+from tests.options import DENSE_ADAM
 from train import dqn, evaluate  # noqa: E402
 
 RUN = ["--preset", "tiny", "--uavs", "2", "--users", "2", "--pilots", "2", "--seeds", "2"]
 RUN += ["--episodes", "2", "--chunk-episodes", "2", "--episode-length", "30"]
-RUN += ["--no-plot", "--no-progress"]
+RUN += ["--no-plot", "--no-progress", *DENSE_ADAM]
 
 
 @pytest.fixture(scope="module")

@@ -38,9 +38,13 @@ TWO_DEVICES = textwrap.dedent(
 
     out = sys.argv[1]
     assert jax.device_count() == 2, jax.devices()
-    cfg = preset("tiny", num_episodes=4, chunk_episodes=2, env_overrides={"episode_length": 20})
+    cfg = preset(
+        "tiny", num_episodes=4, chunk_episodes=2, optimizer="adam_dense",
+        env_overrides={"episode_length": 20},
+    )
     mesh = sharding.seed_mesh("all")
     report = {}
+    # Dense Adam (tests/options.py); the default placement test runs the lazy optimiser.
     for seeds in (4,):  # two seeds per device, each computed in its own call
         plain_carry, plain = driver.run(cfg, f"{out}/plain{seeds}", seeds, progress=False)
         carry, metrics = driver.run(cfg, f"{out}/shard{seeds}", seeds, progress=False, mesh=mesh)

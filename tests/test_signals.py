@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.options import DENSE_ADAM
 from train import dqn, metrics_log
 
 REPO = Path(__file__).resolve().parents[1]
@@ -24,7 +25,7 @@ ARGV = [
     "--episode-length",
     "100",
 ]
-ARGV += ["--no-reference", "--no-plot", "--no-progress"]
+ARGV += ["--no-reference", "--no-plot", "--no-progress", *DENSE_ADAM]
 
 
 def start(out: Path, *extra) -> subprocess.Popen:

@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from figures.sweep import read_csv as read_sweep_csv
+from tests.options import DENSE_ADAM
 from train import sweep
 
 
 def _args(tmp_path, *extra):
     base = ["--preset", "tiny", "--episodes", "8", "--seeds", "2", "--episode-length", "20"]
-    base += ["--out", str(tmp_path)]
+    base += ["--out", str(tmp_path), *DENSE_ADAM]
     return sweep.build_parser().parse_args([*base, *extra])
 
 
@@ -28,6 +29,7 @@ def test_sweep_writes_csv_and_figure_with_ordered_bounds(tmp_path):
     rows = sweep.main(
         ["--preset", "tiny", "--episodes", "8", "--seeds", "2", "--episode-length", "20"]
         + ["--out", str(tmp_path), "--axis", "users", "--values", "1", "2", "--name", "users"]
+        + DENSE_ADAM
     )
     out = tmp_path / "users"
     assert (out / "sweep.png").stat().st_size > 0 and (out / "sweep.json").exists()

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.options import DENSE_ADAM
 from train import dqn, evaluate, study, sweep
 
-TINY = ["--preset", "tiny", "--episode-length", "20", "--no-plot", "--no-progress"]
+TINY = ["--preset", "tiny", "--episode-length", "20", "--no-plot", "--no-progress", *DENSE_ADAM]
 TINY_RUN = [*TINY, "--episodes", "2", "--chunk-episodes", "1", "--no-reference"]
 
 
