@@ -40,7 +40,7 @@ except ImportError:
     pass
 
 # Few examples in the default suite, many more under -m slow (or HYPOTHESIS_PROFILE=slow).
-settings.register_profile("default", max_examples=12, deadline=None)
+settings.register_profile("default", max_examples=8, deadline=None)
 settings.register_profile("slow", max_examples=100, deadline=None)
 
 
