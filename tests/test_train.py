@@ -245,7 +245,8 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert 4 <= done < 10, f"the run was not killed mid-way (episodes_done={done})"
-    cli.main(["--resume", str(tmp_path / "killed"), "--no-plot", "--no-progress"])
+    # --devices 1 as the killed process had it: the same program, which the cache then holds.
+    cli.main(["--resume", str(tmp_path / "killed"), "--no-plot", "--no-progress", "--devices", "1"])
     cli.main([*argv, "--name", "straight", "--no-progress"])
     killed = np.load(tmp_path / "killed" / "metrics.npz")
     straight = np.load(tmp_path / "straight" / "metrics.npz")
