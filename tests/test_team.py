@@ -129,10 +129,17 @@ def test_one_vdn_step_equals_adam_on_the_joint_loss(optimizer, obs_mode, count, 
         carry.replace(opt_state=jax.vmap(learner.optimizer.init)(carry.params)), count
     )
     key = jax.random.key(7)
-    params, opt_state, loss = L.learn(learner, fresh, key, True, jnp.int32(count), None)
-    stepped = fresh.replace(params=params, opt_state=opt_state)
-    params = L.up_to_date(learner, stepped, jnp.int32(count + 1)).params
-    expected, expected_loss = _reference_step(learner, fresh, key, count)
+
+    @jax.jit  # one program each, not an eager dispatch (and compile) per operation
+    def learned(carry, key):
+        params, opt_state, loss = L.learn(learner, carry, key, True, jnp.int32(count), None)
+        stepped = carry.replace(params=params, opt_state=opt_state)
+        return L.up_to_date(learner, stepped, jnp.int32(count + 1)).params, loss
+
+    params, loss = learned(fresh, key)
+    expected, expected_loss = jax.jit(lambda c, k: _reference_step(learner, c, k, count))(
+        fresh, key
+    )
     for got, want in zip(jax.tree.leaves(params), jax.tree.leaves(expected), strict=True):
         np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-6)
     np.testing.assert_allclose(loss, jnp.full((2,), expected_loss), rtol=2e-5)
