@@ -337,11 +337,12 @@ def test_target_network_syncs_on_schedule(unit, every):
         env_overrides={"episode_length": 30},
     )
     init, run = make_chunk(cfg)
-    carry = init(jax.random.key(0))
+    carry = jax.jit(init)(jax.random.key(0))
     first = carry.target_params
-    carry, _ = jax.jit(lambda c: run(c, 1))(carry)  # 30 steps, no sync yet
+    one_episode = jax.jit(lambda c, number: run(c, 1, number))  # one program for both
+    carry, _ = one_episode(carry, jnp.int32(0))  # 30 steps, no sync yet
     chex.assert_trees_all_equal(carry.target_params, first)
-    carry, _ = jax.jit(lambda c: run(c, 1, 1))(carry)  # episode 2 / step 45 syncs
+    carry, _ = one_episode(carry, jnp.int32(1))  # episode 2 / step 45 syncs
     if unit == "episodes":
         chex.assert_trees_all_equal(carry.target_params, carry.params)
     else:
