@@ -224,12 +224,22 @@ def _quick_episode(optimizer: str, start_episode: int, perturbation: float = 0.0
     def perturbed(carry):
         return carry.replace(params=jax.tree.map(lambda x: x * (1 + perturbation), carry.params))
 
-    carry = init(seed_keys(0, 2))
-    if start_episode:
-        carry, _ = jitted(carry, 1, 0)
-        count = learn_count(start_episode * cfg.steps_per_episode, cfg.batch_size)
-        carry = with_adam_count(carry, int(count))
+    if not start_episode:
+        if not perturbation:
+            return _first_quick_episode(optimizer)
+        return jitted(perturbed(init(seed_keys(0, 2))), 1, 0)
+    count = learn_count(start_episode * cfg.steps_per_episode, cfg.batch_size)
+    carry = with_adam_count(_first_quick_episode(optimizer)[0], int(count))
     return jitted(perturbed(carry), 1, start_episode)
+
+
+@functools.cache
+def _first_quick_episode(optimizer: str):
+    """Episode 0 from the seeds' initial carries, computed once per optimiser for every case."""
+    from train.learner import seed_keys
+
+    _, init, jitted = _compiled_quick(optimizer)
+    return jitted(init(seed_keys(0, 2)), 1, 0)
 
 
 def _param_distance(a, b):
