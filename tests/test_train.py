@@ -216,11 +216,12 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path, capsys):
 
 
 def test_sigkill_then_resume_is_bit_identical(tmp_path):
-    # The fewest steps that still kill mid-run: chunks of 2 x 300 steps (long enough for
-    # the 20 ms poll below to see each one), killed after the second of five. One process
-    # (--devices 1), so that SIGKILL leaves no worker behind.
-    argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "10", "--chunk-episodes", "2"]
-    argv += ["--episode-length", "300", "--no-plot", "--no-reference", "--devices", "1"]
+    # The fewest steps that still kill mid-run: chunks of 2 x 150 steps (long enough for
+    # the 20 ms poll below to see each one), killed after the fourth of seven, at step
+    # 1200, inside the lazy optimiser's row-sparse phase (from Adam step 1000 on). One
+    # process (--devices 1), so that SIGKILL leaves no worker behind.
+    argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "14", "--chunk-episodes", "2"]
+    argv += ["--episode-length", "150", "--no-plot", "--no-reference", "--devices", "1"]
     argv += ["--out", str(tmp_path)]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen(
@@ -239,12 +240,12 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
                 done = json.loads(manifest.read_text()).get("episodes_done", 0)
             except json.JSONDecodeError:
                 done = 0
-            if done >= 4:
+            if done >= 8:
                 break
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert 4 <= done < 10, f"the run was not killed mid-way (episodes_done={done})"
+    assert 8 <= done < 14, f"the run was not killed mid-way (episodes_done={done})"
     # --devices 1 as the killed process had it: the same program, which the cache then holds.
     cli.main(["--resume", str(tmp_path / "killed"), "--no-plot", "--no-progress", "--devices", "1"])
     cli.main([*argv, "--name", "straight", "--no-progress"])
