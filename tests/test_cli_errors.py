@@ -40,7 +40,9 @@ def test_resume_of_a_missing_directory(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
-    cli.main([*TINY, "--out", str(out), "--name", "run", "--no-plot", "--no-progress"])
+    cli.main(
+        [*TINY, "--out", str(out), "--name", "run", "--no-plot", "--no-progress", "--no-reference"]
+    )
     return out / "run"
 
 
