@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from tests.options import DENSE_ADAM
-from train import dqn, evaluate, study, sweep
+from train import dqn, driver, evaluate, study, sweep
 
 TINY = ["--preset", "tiny", "--episode-length", "20", "--no-plot", "--no-progress", *DENSE_ADAM]
 TINY_RUN = [*TINY, "--episodes", "2", "--chunk-episodes", "1", "--no-reference"]
@@ -298,6 +298,20 @@ def test_a_damaged_benchmarks_file_is_recomputed(run, capsys):
     dqn.main(["--resume", str(run), "--no-progress", "--no-plot"])
     assert "recomputing" in capsys.readouterr().err
     assert "relaxed_interference_free_per_step" in (run / "benchmarks.json").read_text()
+
+
+def test_a_resume_keeps_the_references_it_recomputes_before_it_trains(run, monkeypatch):
+    """So that a run stopped again (a signal, a kill) never recomputes them on resume."""
+    (run / "benchmarks.json").unlink(missing_ok=True)
+    resume, seen = driver.resume, []
+
+    def watched(run_dir, *args, **kwargs):
+        seen.append((Path(run_dir) / "benchmarks.json").exists())
+        return resume(run_dir, *args, **kwargs)
+
+    monkeypatch.setattr(driver, "resume", watched)
+    dqn.main(["--resume", str(run), "--no-progress", "--no-plot"])
+    assert seen == [True]
 
 
 @pytest.mark.parametrize(

@@ -347,6 +347,8 @@ def _main(args, given: set[str], t0) -> dict:
         if bench is None:  # a resumed run printed its targets when it started
             bench = benchmarks(config, log=None if args.no_progress else _log)
             print_references(bench)
+            if args.resume is not None:  # kept now, so that a later resume need not recompute
+                io.atomic_write_json(Path(run_dir) / "benchmarks.json", bench)
     try:
         if args.resume is not None:
             carry, metrics = driver.resume(
