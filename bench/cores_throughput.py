@@ -31,8 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 COMPILED = re.compile(r"Finished XLA compilation of (.*) in ([0-9.]+) sec")
-#: The progress bar's line at a chunk's end: episodes done and its own elapsed seconds.
-CHUNK_END = re.compile(rb"\] (\d+)/\d+ episodes .*?\| +([0-9.]+) s \|")
+#: The progress bar's line at a chunk's end, with the episodes done.
+CHUNK_END = re.compile(rb"\] (\d+)/\d+ episodes ")
 
 
 def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str]) -> dict:
