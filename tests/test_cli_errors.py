@@ -6,6 +6,7 @@ import stat
 import numpy as np
 import pytest
 
+from tests.options import DENSE_ADAM
 from train import dqn as cli
 from train import driver, io
 
@@ -42,6 +43,7 @@ def finished_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
     cli.main(
         [*TINY, "--out", str(out), "--name", "run", "--no-plot", "--no-progress", "--no-reference"]
+        + DENSE_ADAM  # the run files are the subject here, not the optimiser
     )
     return out / "run"
 

@@ -7,12 +7,14 @@ import pytest
 
 import jaxuav
 from jaxuav import optimum
+from tests.options import DENSE_ADAM
 from train import dqn, evaluate
 
 RUN = ["--preset", "tiny", "--uavs", "2", "--users", "2", "--pilots", "2", "--levels", "2"]
 RUN += ["--lattice-spacing", "125", "--obs-mode", "relative", "--user-drops", "per_episode"]
 RUN += ["--seeds", "2", "--episodes", "2", "--chunk-episodes", "2", "--episode-length", "20"]
 RUN += ["--no-plot", "--no-progress"]  # references asked for, and refused: see below
+RUN += DENSE_ADAM  # the evaluation over drops is the subject, not the optimiser
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import jaxuav
+from tests.options import DENSE_ADAM
 from train import dqn as cli
 from train import driver, replay
 from train.config import DQNConfig, preset
@@ -161,7 +162,8 @@ def test_metrics_shapes(tiny_runs):
 
 def test_cli_end_to_end_and_no_silent_overwrite(tmp_path, capsys):
     argv = ["--preset", "tiny", "--seeds", "2", "--episodes", "4", "--episode-length", "30"]
-    argv += ["--out", str(tmp_path), "--name", "run", "--no-progress"]
+    # The run files do not depend on the optimiser; the SIGKILL test runs the default one.
+    argv += ["--out", str(tmp_path), "--name", "run", "--no-progress", *DENSE_ADAM]
     summary = cli.main(argv)
     run_dir = tmp_path / "run"
     files = ("manifest.json", "metrics.npz", "checkpoint.npz", "params.msgpack", "figure1.png")
@@ -335,6 +337,7 @@ def test_target_network_syncs_on_schedule(unit, every):
         chunk_episodes=3,
         target_update_unit=unit,
         target_update_every=every,
+        optimizer="adam_dense",  # the sync is the trainer's, whichever optimiser it holds
         env_overrides={"episode_length": 30},
     )
     init, run = make_chunk(cfg)
