@@ -308,12 +308,26 @@ def accumulate(learner: Learner, loop, step_number, phase):
     return (carry, sums), None
 
 
-def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase):
-    """One episode: its steps, its metrics and, on a sync episode, the target copy."""
-    config = learner.config
+def record_shape(learner: Learner, carry: Carry, phase) -> dict:
+    """Shapes and dtypes of what one step adds to its episode's metrics (nothing is run).
+
+    The same in every optimiser phase; found by tracing one step, so a chunk finds it
+    once rather than once per phase branch (tracing is most of a small run's start).
+    """
     step = functools.partial(env_step, learner, phase=phase)
-    _, record_shape = jax.eval_shape(step, carry, episode_number)
-    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record_shape)
+    return jax.eval_shape(step, carry, jnp.int32(0))[1]
+
+
+def run_episode(
+    learner: Learner, carry: Carry, episode_number: jax.Array, phase, record: dict | None = None
+):
+    """One episode: its steps, its metrics and, on a sync episode, the target copy.
+
+    ``record``: :func:`record_shape` (found here when not given).
+    """
+    config = learner.config
+    record = record_shape(learner, carry, phase) if record is None else record
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record)
     length = config.steps_per_episode
     step_numbers = episode_number * length + jnp.arange(length, dtype=jnp.int32)
     body = functools.partial(accumulate, learner, phase=phase)
@@ -346,8 +360,9 @@ def run_chunk(
     first = jnp.asarray(first_episode, jnp.int32)
     numbers = first + jnp.arange(num_episodes, dtype=jnp.int32)
     phases = ("steady",) if steady else optimizer.phases
+    record = record_shape(learner, carry, phases[0])
     if len(phases) == 1:
-        body = functools.partial(run_episode, learner, phase=phases[0])
+        body = functools.partial(run_episode, learner, phase=phases[0], record=record)
     else:
         # Each episode runs the code of its optimiser phase: one carry-sized branch
         # per episode instead of branches over the whole kernel on every step.
@@ -357,7 +372,9 @@ def run_chunk(
                 learn_count(number * length, config.batch_size),
                 learn_count((number + 1) * length, config.batch_size),
             )
-            branches = [functools.partial(run_episode, learner, phase=p) for p in phases]
+            branches = [
+                functools.partial(run_episode, learner, phase=p, record=record) for p in phases
+            ]
             return jax.lax.switch(span, branches, carry, number)
 
     carry, metrics = jax.lax.scan(body, carry, numbers)
