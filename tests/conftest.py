@@ -44,37 +44,6 @@ settings.register_profile("default", max_examples=8, deadline=None)
 settings.register_profile("slow", max_examples=100, deadline=None)
 
 
-# The test files that take longest (serial seconds, pytest --durations=0 -n 0), slowest
-# first. With one file per worker (--dist loadfile, --no-loadscope-reorder) a long file
-# started last would leave the other core idle while it runs; started first, the short
-# files fill in around it. Files not named keep their order after these.
-LONGEST_FILES_FIRST = (
-    "test_train.py",  # 113 s
-    "test_sharding.py",  # 53 s
-    "test_lazy_adam.py",  # 43 s
-    "test_team.py",  # 42 s
-    "test_learner_options.py",  # 40 s
-    "test_env.py",  # 30 s
-    "test_physics.py",  # 25 s
-    "test_sweep.py",  # 22 s
-    "test_study.py",  # 21 s
-    "test_optimum.py",  # 21 s
-    "test_signals.py",  # 20 s
-)
-
-
-def pytest_collection_modifyitems(config, items):
-    def rank(item) -> int:
-        name = item.path.name
-        return (
-            LONGEST_FILES_FIRST.index(name)
-            if name in LONGEST_FILES_FIRST
-            else len(LONGEST_FILES_FIRST)
-        )
-
-    items.sort(key=rank)  # stable: each file's own order is kept
-
-
 def pytest_configure(config):
     marks = config.getoption("-m") or ""
     wanted = "slow" if "slow" in marks and "not slow" not in marks else "default"
