@@ -147,7 +147,7 @@ def test_one_vdn_step_equals_adam_on_the_joint_loss(optimizer, obs_mode, count, 
 
 def test_vdn_stores_the_team_reward_and_trains_end_to_end():
     cfg = _config(
-        "adam_dense",  # the lazy optimiser's VDN step: test_one_vdn_step_equals_adam_...
+        "adam_dense",  # the lazy optimiser's VDN step is tested above, against Adam
         "index",
         env=jaxuav.EnvConfig(lattice_spacing_m=125.0, episode_length=30, reward_mode="per_agent"),
     )

@@ -369,7 +369,7 @@ def _main(args, given: set[str], t0) -> dict:
         fail(str(err))
     if not sharding.is_writer():
         return {"run_dir": str(run_dir), "process_id": jax.process_index()}
-    if bench is not None:
+    if bench is not None and args.resume is None:  # a resumed run's is on disk already
         io.atomic_write_json(Path(run_dir) / "benchmarks.json", bench)
     summary = summarise(run_dir, metrics, config.steps_per_episode, bench)
     summary["wall_s"] = time.perf_counter() - t0

@@ -318,15 +318,12 @@ def record_shape(learner: Learner, carry: Carry, phase) -> dict:
     return jax.eval_shape(step, carry, jnp.int32(0))[1]
 
 
-def run_episode(
-    learner: Learner, carry: Carry, episode_number: jax.Array, phase, record: dict | None = None
-):
+def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase, record: dict):
     """One episode: its steps, its metrics and, on a sync episode, the target copy.
 
-    ``record``: :func:`record_shape` (found here when not given).
+    ``record``: :func:`record_shape`, the shapes of the metric sums.
     """
     config = learner.config
-    record = record_shape(learner, carry, phase) if record is None else record
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record)
     length = config.steps_per_episode
     step_numbers = episode_number * length + jnp.arange(length, dtype=jnp.int32)
