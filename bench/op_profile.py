@@ -154,13 +154,12 @@ def main(argv=None) -> dict:
         "by_class": by_class,
         "top_ops": [{"name": n, **ops[n], "us_per_step": per_op[n]} for n in top],
     }
-    text = json.dumps(report, indent=2)
     if args.out:
+        from train.io import atomic_write_json
+
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".tmp")
-        tmp.write_text(text + "\n")
-        tmp.replace(args.out)
-    print(text)
+        atomic_write_json(args.out, report)
+    print(json.dumps(report, indent=2))
     return report
 
 
