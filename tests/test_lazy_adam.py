@@ -381,3 +381,23 @@ def test_a_non_finite_gradient_stays_in_its_own_row():
     assert np.isinf(summed[2, 0]) and np.isnan(summed[5:7, 1]).all()
     assert np.isfinite(summed[~bad]).all()
     np.testing.assert_array_equal(summed[[0, 1, 4], 0], 3.0)  # row 3, drawn three times
+
+
+def test_a_program_compiles_the_phases_its_episodes_reach():
+    from train.config import preset
+    from train.learner import episode_phases, make_learner
+
+    def phases(name, **kw):
+        cfg = preset(name, **kw)
+        return episode_phases(make_learner(cfg), 0, cfg.num_episodes)
+
+    # 8 x 50 steps: Adam steps 0..391, all before the row-sparse phase (step 1000).
+    assert phases("tiny", num_episodes=8, env_overrides={"episode_length": 50}) == ("dense",)
+    # 14 x 150 steps: dense, the episode across step 1000, then row-sparse.
+    tiny_long = phases("tiny", num_episodes=14, env_overrides={"episode_length": 150})
+    assert tiny_long == ("dense", "middle", None)
+    # The paper's first episode (2000 steps) already crosses step 1000; it reaches the table.
+    assert phases("paper") == ("middle", "steady", None)
+    assert phases("tiny", optimizer="adam_dense") == (None,)  # one phase: no branches
+    late = episode_phases(make_learner(preset("paper")), 20, 30)  # Adam steps past 39 991
+    assert late == ("steady",)

@@ -85,6 +85,9 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
         seeds_per_call = default_seeds_per_call()
     init, run = make_chunk(config)
     chunk = chunk_size(config)
+    # Every chunk of the run lies in these episodes, so the early program compiles only
+    # the optimiser phases they reach (a short run: the lazy Adam's dense phase alone).
+    episodes = (0, config.num_episodes)
 
     def init_from_key_data(key_data):
         return init(jax.random.wrap_key_data(key_data))
@@ -96,7 +99,7 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
     compiled = {
         steady: jax.jit(
             jax.vmap(
-                lambda carry, first, steady=steady: run(carry, chunk, first, steady),
+                lambda carry, first, steady=steady: run(carry, chunk, first, steady, episodes),
                 in_axes=(0, None),
             ),
             donate_argnums=0,

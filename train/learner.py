@@ -33,6 +33,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 import jaxuav
@@ -342,8 +343,55 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
     return carry.replace(episode=carry.episode + 1), sums
 
 
+def episode_phases(learner: Learner, first_episode: int, end_episode: int) -> tuple:
+    """The optimiser phases (of ``optimizer.phases``) that episodes ``[first, end)`` run in.
+
+    Static. A program that will only ever play these episodes needs only their branches
+    (and the run-time one, see :func:`run_chunk`): a short run inside the lazy optimiser's
+    dense phase compiles two of the four.
+    """
+    config, optimizer = learner.config, learner.optimizer
+    numbers = np.arange(first_episode, max(end_episode, first_episode + 1), dtype=np.int64)
+    length = config.steps_per_episode
+    first_counts = np.maximum(numbers * length - (config.batch_size - 1), 0)
+    end_counts = np.maximum((numbers + 1) * length - (config.batch_size - 1), 0)
+    with jax.ensure_compile_time_eval():  # concrete even while a program is traced
+        spans = np.unique(np.asarray(optimizer.span_phase(first_counts, end_counts)))
+    return tuple(optimizer.phases[i] for i in spans)
+
+
+def _episode_body(learner: Learner, phases: tuple, record: dict):
+    """``body(carry, number)`` playing episode ``number`` in the code of its phase."""
+    config, optimizer = learner.config, learner.optimizer
+    if len(phases) == 1:
+        return functools.partial(run_episode, learner, phase=phases[0], record=record)
+    # Positions in ``phases`` of the optimiser's phase indices (the identity for all of
+    # them; an index outside ``phases`` is never computed for the episodes promised).
+    position = [phases.index(p) if p in phases else 0 for p in optimizer.phases]
+    branches = [functools.partial(run_episode, learner, phase=p, record=record) for p in phases]
+
+    # Each episode runs the code of its optimiser phase: one carry-sized branch
+    # per episode instead of branches over the whole kernel on every step.
+    def body(carry, number):
+        length = config.steps_per_episode
+        span = optimizer.span_phase(
+            learn_count(number * length, config.batch_size),
+            learn_count((number + 1) * length, config.batch_size),
+        )
+        if phases != tuple(optimizer.phases):
+            span = jnp.asarray(position, jnp.int32)[span]
+        return jax.lax.switch(span, branches, carry, number)
+
+    return body
+
+
 def run_chunk(
-    learner: Learner, carry: Carry, num_episodes: int, first_episode=0, steady: bool = False
+    learner: Learner,
+    carry: Carry,
+    num_episodes: int,
+    first_episode=0,
+    steady: bool = False,
+    episodes: tuple[int, int] | None = None,
 ) -> tuple[Carry, dict]:
     """Play ``num_episodes`` episodes from ``carry``, whose episode count is ``first_episode``.
 
@@ -352,27 +400,25 @@ def run_chunk(
     run is defined in chunks: :func:`make_train` scans over the same chunks.
     ``steady`` (static) compiles the optimiser's steady phase alone; pass
     :func:`steady_chunk` of the chunk (the result is the same, the code faster).
+    ``episodes`` (static ``(first, end)``) promises that this program only ever plays
+    episodes in ``[first, end)``, and compiles only their phases (:func:`episode_phases`);
+    ``None`` compiles every phase.
     """
     config, optimizer = learner.config, learner.optimizer
     first = jnp.asarray(first_episode, jnp.int32)
     numbers = first + jnp.arange(num_episodes, dtype=jnp.int32)
-    phases = ("steady",) if steady else optimizer.phases
-    record = record_shape(learner, carry, phases[0])
-    if len(phases) == 1:
-        body = functools.partial(run_episode, learner, phase=phases[0], record=record)
+    if steady:
+        phases = ("steady",)
+    elif episodes is None:
+        phases = tuple(optimizer.phases)
     else:
-        # Each episode runs the code of its optimiser phase: one carry-sized branch
-        # per episode instead of branches over the whole kernel on every step.
-        def body(carry, number):
-            length = config.steps_per_episode
-            span = optimizer.span_phase(
-                learn_count(number * length, config.batch_size),
-                learn_count((number + 1) * length, config.batch_size),
-            )
-            branches = [
-                functools.partial(run_episode, learner, phase=p, record=record) for p in phases
-            ]
-            return jax.lax.switch(span, branches, carry, number)
+        # The run-time branch (None) stays: XLA then compiles each phase's code as a
+        # branch, as the unrestricted program does, and a run's numbers do not depend
+        # on how many seeds one call computes.
+        reached = episode_phases(learner, *episodes)
+        phases = tuple(p for p in optimizer.phases if p in reached or p is None)
+    record = record_shape(learner, carry, phases[0])
+    body = _episode_body(learner, phases, record)
 
     carry, metrics = jax.lax.scan(body, carry, numbers)
     end = (first + num_episodes) * config.steps_per_episode
@@ -417,20 +463,28 @@ def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Ar
     """
     init, run = make_chunk(config, env, env_params)
     chunk = chunk_size(config)
+    chunk_firsts = np.arange(0, config.num_episodes, chunk)
+    with jax.ensure_compile_time_eval():
+        steady = np.asarray(steady_chunk(config, chunk_firsts), bool)
+    steady = np.broadcast_to(steady, chunk_firsts.shape)
+    # The chunks before the first steady one (all of them when none is steady).
+    early_end = int(chunk_firsts[~steady].max()) + chunk if (~steady).any() else 0
+    early = functools.partial(run, num_episodes=chunk, episodes=(0, early_end))
 
     def train(key: jax.Array):
         def one_chunk(carry, first):
-            steady = steady_chunk(config, first)
-            if isinstance(steady, bool):
-                return run(carry, chunk, first)
+            if not steady.any():
+                return early(carry, first_episode=first)
+            if steady.all():
+                return run(carry, chunk, first, steady=True)
             return jax.lax.cond(
-                steady,
+                steady_chunk(config, first),
                 lambda c: run(c, chunk, first, steady=True),
-                lambda c: run(c, chunk, first),
+                lambda c: early(c, first_episode=first),
                 carry,
             )
 
-        firsts = jnp.arange(0, config.num_episodes, chunk, dtype=jnp.int32)
+        firsts = jnp.asarray(chunk_firsts, jnp.int32)
         carry, metrics = jax.lax.scan(one_chunk, init(key), firsts)
         # [chunks, chunk, ...] -> [episodes, ...]
         return carry, jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), metrics)
