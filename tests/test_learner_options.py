@@ -10,7 +10,15 @@ import pytest
 import jaxuav
 from train import replay
 from train.config import DQNConfig, preset
-from train.learner import make_chunk, make_env, td_loss_of_q, td_target
+from train.learner import (
+    learn_count,
+    make_chunk,
+    make_env,
+    steady_chunk,
+    td_loss_of_q,
+    td_target,
+    with_adam_count,
+)
 
 
 def memory_of(rewards, episode_end, capacity, terminated=None):
@@ -173,10 +181,10 @@ def test_exploring_starts_randomise_training_starts_only():
 
 def test_options_in_the_lazy_row_path_match_dense_adam():
     """Double DQN, 3-step returns and Huber through the lazy optimiser's row gradient."""
-    losses = {}
+    losses, later = {}, 500
     for optimizer in ("adam", "adam_dense"):
         cfg = preset(
-            "quick",
+            "tiny",
             num_episodes=1,
             chunk_episodes=1,
             optimizer=optimizer,
@@ -186,8 +194,16 @@ def test_options_in_the_lazy_row_path_match_dense_adam():
             env_overrides=dict(episode_length=60),
         )
         init, run = make_chunk(cfg)
-        _, metrics = jax.jit(lambda k, init=init, run=run: run(init(k), 1))(jax.random.key(1))
-        losses[optimizer] = np.asarray(metrics["loss"])
+        # Episode 0 fills the memory (the lazy optimiser's dense phase); the measured
+        # episode runs at Adam step 29 991, where the lazy optimiser takes its row path.
+        carry, _ = jax.jit(lambda k, init=init, run=run: run(init(k), 1, 0, episodes=(0, 1)))(
+            jax.random.key(1)
+        )
+        carry = with_adam_count(carry, int(learn_count(later * cfg.steps_per_episode, cfg.batch_size)))
+        steady = bool(steady_chunk(cfg, later))
+        assert steady == (optimizer == "adam")
+        measured = jax.jit(lambda c, run=run, steady=steady: run(c, 1, later, steady))
+        losses[optimizer] = np.asarray(measured(carry)[1]["loss"])
     assert np.all(losses["adam"] > 0)
     np.testing.assert_allclose(losses["adam"], losses["adam_dense"], rtol=1e-5)
 

@@ -72,11 +72,18 @@ def _config(optimizer, obs_mode, env=None, **options):
     )
 
 
+def _phase(learner, first_count, end_count):
+    """The static optimiser phase the trainer compiles for Adam steps [first, end)."""
+    optimizer = learner.optimizer
+    return optimizer.phases[int(optimizer.span_phase(first_count, end_count))]
+
+
 def _filled(learner, key):
     """A carry whose memory holds 30 steps of the VDN learner (it learns from step 8 on)."""
+    phase = _phase(learner, 0, int(L.learn_count(30, learner.config.batch_size)))
 
     def steps(carry):
-        step = lambda c, n: (L.env_step(learner, c, n, None)[0], None)  # noqa: E731
+        step = lambda c, n: (L.env_step(learner, c, n, phase)[0], None)  # noqa: E731
         return jax.lax.scan(step, carry, jnp.arange(30, dtype=jnp.int32))[0]
 
     return jax.jit(steps)(L.init_carry(learner, key))
@@ -130,11 +137,13 @@ def test_one_vdn_step_equals_adam_on_the_joint_loss(optimizer, obs_mode, count, 
     )
     key = jax.random.key(7)
 
+    phase = _phase(learner, count, count + 1)  # the code the trainer runs at this count
+
     @jax.jit  # one program each, not an eager dispatch (and compile) per operation
     def learned(carry, key):
-        params, opt_state, loss = L.learn(learner, carry, key, True, jnp.int32(count), None)
+        params, opt_state, loss = L.learn(learner, carry, key, True, jnp.int32(count), phase)
         stepped = carry.replace(params=params, opt_state=opt_state)
-        return L.up_to_date(learner, stepped, jnp.int32(count + 1)).params, loss
+        return L.up_to_date(learner, stepped, jnp.int32(count + 1), phase).params, loss
 
     params, loss = learned(fresh, key)
     expected, expected_loss = jax.jit(lambda c, k: _reference_step(learner, c, k, count))(

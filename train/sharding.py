@@ -144,7 +144,7 @@ def per_device(fn, mesh: Mesh, tree, *args):
     """
     target = seed_sharding(mesh)
     leaves, treedef = jax.tree.flatten(tree)
-    by_device = [{s.device: s.data for s in leaf.addressable_shards} for leaf in leaves]
+    by_device = [{s.device: _single_device(s) for s in leaf.addressable_shards} for leaf in leaves]
     devices = list(target.addressable_devices_indices_map((mesh.size,)))
     local_outputs = [
         fn(jax.tree.unflatten(treedef, [shards[d] for shards in by_device]), *args) for d in devices
@@ -156,3 +156,14 @@ def per_device(fn, mesh: Mesh, tree, *args):
         shape = (shards[0].shape[0] * mesh.size, *shards[0].shape[1:])
         merged.append(jax.make_array_from_single_device_arrays(shape, target, list(shards)))
     return jax.tree.unflatten(out_treedef, merged)
+
+
+def _single_device(shard):
+    """A shard's data as a single-device array.
+
+    The shard of an array that a jitted op (``jnp.copy``) produced on a one-device mesh
+    keeps the mesh's sharding, a shard of an array assembled from single-device arrays
+    does not; ``fn`` would see two input types and compile a second program.
+    """
+    single = jax.sharding.SingleDeviceSharding(shard.device)
+    return shard.data if shard.data.sharding == single else jax.device_put(shard.data, single)
