@@ -199,7 +199,8 @@ def test_options_in_the_lazy_row_path_match_dense_adam():
         carry, _ = jax.jit(lambda k, init=init, run=run: run(init(k), 1, 0, episodes=(0, 1)))(
             jax.random.key(1)
         )
-        carry = with_adam_count(carry, int(learn_count(later * cfg.steps_per_episode, cfg.batch_size)))
+        count = learn_count(later * cfg.steps_per_episode, cfg.batch_size)
+        carry = with_adam_count(carry, int(count))
         steady = bool(steady_chunk(cfg, later))
         assert steady == (optimizer == "adam")
         measured = jax.jit(lambda c, run=run, steady=steady: run(c, 1, later, steady))
