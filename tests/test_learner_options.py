@@ -289,3 +289,45 @@ def test_every_option_has_a_flag():
     assert cfg.env.power_action_scope == "own_users"
     plain = config_from_args(build_parser().parse_args(["--preset", "quick"]))
     assert plain == preset("quick")  # no flag, no change
+
+
+def test_coverage_potential_by_hand():
+    from train.shaping import coverage_potential, shaping_term
+
+    drones = jnp.array([[0.0, 0.0], [100.0, 0.0]])
+    users = jnp.array([[0.0, 0.0], [100.0, 100.0]])  # nearest drone: 0 m and 100 m away
+    np.testing.assert_allclose(coverage_potential(drones, users, 500.0, 2.0), -2.0 * 50 / 500)
+    moved = jnp.array([[0.0, 0.0], [100.0, 50.0]])  # the second drone halves its distance
+    term = shaping_term(drones, moved, users, 500.0, 2.0, 0.9)
+    np.testing.assert_allclose(term, 0.9 * (-2.0 * 25 / 500) + 2.0 * 50 / 500, rtol=1e-6)
+
+
+def test_shaping_adds_the_potential_difference_to_the_stored_reward_only():
+    import jaxuav
+    from train import learner as L
+
+    cfg = preset("tiny", shaping_weight=3.0)
+    learner = L.make_learner(cfg)
+    carry = L.init_carry(learner, jax.random.key(0))
+    for a in range(learner.env.num_actions):  # the first action that moves the drone
+        action = jnp.array([a], jnp.int32)
+        obs, state, reward, terminated, truncated, info = learner.env.step(
+            jax.random.key(1), carry.env_state, action, learner.env_params
+        )
+        if not np.array_equal(state.uav_cell, carry.env_state.uav_cell):
+            break
+    stored = L.transition(learner, carry, action, reward, terminated, truncated, info).reward
+    users = learner.env_params.user_xy_m
+    before = jaxuav.env.uav_xy_m(carry.env_state, learner.env.cfg)
+    after = info["uav_xy_m"]
+    assert not np.array_equal(np.asarray(before), np.asarray(after))  # the drone moved
+
+    def potential(xy):
+        distance = np.linalg.norm(np.asarray(xy)[:, None] - np.asarray(users)[None], axis=-1)
+        return -3.0 * distance.min(axis=0).mean() / learner.env.cfg.area_m
+
+    expected = np.asarray(reward) + cfg.discount * potential(after) - potential(before)
+    np.testing.assert_allclose(stored, expected, rtol=1e-5, atol=1e-6)
+    plain = L.make_learner(preset("tiny"))
+    unshaped = L.transition(plain, carry, action, reward, terminated, truncated, info).reward
+    np.testing.assert_array_equal(unshaped, reward)  # weight 0: the environment's reward

@@ -69,6 +69,11 @@ class DQNConfig:
         lattice (the env's ``start="random"``) while ``train.evaluate``, the
         references and the saved config keep ``env.start``: the learner sees every
         region of the area instead of the paths from the fixed corners.
+      shaping_weight: ``w ≥ 0`` of a potential-based shaping term (Ng et al. 1999) added
+        to every stored reward: ``γ Φ(s') − Φ(s)`` with ``Φ = −w · mean over users of
+        the distance to the nearest drone / area side`` (docs/model.md B3). It leaves the
+        optimal policies unchanged and pays each step towards the users at once. 0 (the
+        paper's reward) adds nothing; the reported rewards never include it.
     """
 
     env: jaxuav.EnvConfig = jaxuav.EnvConfig()
@@ -95,6 +100,7 @@ class DQNConfig:
     target_tau: float = 1.0
     exploring_starts: bool = False
     learner: str = "iql"
+    shaping_weight: float = 0.0
 
     def __post_init__(self):
         if isinstance(self.env, dict):
@@ -199,6 +205,14 @@ def _check_options(cfg: DQNConfig) -> None:
         "a float > 0",
     )
     require(0 < cfg.target_tau <= 1, "target_tau", cfg.target_tau, "(0, 1]")
+    require(
+        isinstance(cfg.shaping_weight, (int, float))
+        and math.isfinite(cfg.shaping_weight)
+        and cfg.shaping_weight >= 0,
+        "shaping_weight",
+        cfg.shaping_weight,
+        "a float >= 0",
+    )
     if cfg.exploring_starts:
         require(
             cfg.env.num_uavs <= cfg.env.num_cells,

@@ -37,7 +37,7 @@ import numpy as np
 from flax import struct
 
 import jaxuav
-from train import optimizers, replay, team, threefry
+from train import optimizers, replay, shaping, team, threefry
 from train.config import DQNConfig, chunk_size
 from train.network import QNetwork
 from train.optimizers import td_loss_of_q, td_target  # noqa: F401  (public here too)
@@ -189,10 +189,13 @@ def act(learner: Learner, carry: Carry, key_explore, key_random, count, phase) -
 def transition(learner: Learner, carry: Carry, action, reward, terminated, truncated, info):
     """Each agent's transition ``[A]`` of this step, ``s'`` the pre-reset observation."""
     agents = learner.num_agents
+    stored = learner.team.stored_reward(reward.astype(jnp.float32), info)
+    if learner.config.shaping_weight:
+        stored = stored + shaped(learner, carry, info)
     return replay.Transition(
         obs=carry.obs,
         action=action,
-        reward=learner.team.stored_reward(reward.astype(jnp.float32), info),
+        reward=stored,
         next_obs=info["final_observation"],
         terminated=jnp.broadcast_to(terminated, (agents,)),
         episode_end=(
@@ -201,6 +204,21 @@ def transition(learner: Learner, carry: Carry, action, reward, terminated, trunc
             else None
         ),
     )
+
+
+def shaped(learner: Learner, carry: Carry, info: dict) -> jax.Array:
+    """This step's shaping term ``γ Φ(s') − Φ(s)`` (:mod:`train.shaping`), float32 ``[]``."""
+    cfg = learner.env.cfg
+    users = info.get("user_xy_m", getattr(learner.env_params, "user_xy_m", None))
+    term = shaping.shaping_term(
+        jaxuav.env.uav_xy_m(carry.env_state, cfg),
+        info["uav_xy_m"],  # after the move, before any reset
+        users,
+        cfg.area_m,
+        learner.config.shaping_weight,
+        learner.config.discount,
+    )
+    return term.astype(jnp.float32)
 
 
 def sample(learner: Learner, memory: replay.ReplayState, key: jax.Array):
