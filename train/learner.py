@@ -384,8 +384,10 @@ def _episode_body(learner: Learner, phases: tuple, record: dict):
     if len(phases) == 1:
         return functools.partial(run_episode, learner, phase=phases[0], record=record)
     # Positions in ``phases`` of the optimiser's phase indices (the identity for all of
-    # them; an index outside ``phases`` is never computed for the episodes promised).
-    position = [phases.index(p) if p in phases else 0 for p in optimizer.phases]
+    # them). A phase left out is never computed for the episodes promised; were it, the
+    # run-time branch (None), which is right in every phase, would play the episode.
+    fallback = phases.index(None) if None in phases else 0
+    position = [phases.index(p) if p in phases else fallback for p in optimizer.phases]
     branches = [functools.partial(run_episode, learner, phase=p, record=record) for p in phases]
 
     # Each episode runs the code of its optimiser phase: one carry-sized branch
