@@ -13,6 +13,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -184,3 +185,21 @@ def test_worker_count_is_the_largest_divisor_of_the_seeds_that_fits_the_cores():
     assert sharding.worker_count(1, 16) == 1
     with pytest.raises(ValueError, match="num_seeds"):
         sharding.worker_count(0, 2)
+
+
+def test_per_device_hands_its_function_single_device_arrays():
+    # A jitted op's output on a one-device mesh keeps the mesh's sharding on its shard;
+    # a chunk program fed that on its first call and plain shards later compiled twice.
+    mesh = sharding.seed_mesh(1)
+    copied = jax.numpy.copy(sharding.place(np.zeros((2, 3), np.float32), mesh))
+    seen = []
+
+    def fn(tree):
+        seen.append(tree.sharding)
+        return tree + 1
+
+    out = sharding.per_device(fn, mesh, copied)
+    out = sharding.per_device(fn, mesh, out)
+    single = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    assert seen == [single, single]
+    np.testing.assert_array_equal(np.asarray(out), 2.0)

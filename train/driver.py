@@ -86,7 +86,7 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
     init, run = make_chunk(config)
     chunk = chunk_size(config)
     # Every chunk of the run lies in these episodes, so the early program compiles only
-    # the optimiser phases they reach (a short run: the lazy Adam's dense phase alone).
+    # the optimiser phases they reach, beside the run-time branch (learner.run_chunk).
     episodes = (0, config.num_episodes)
 
     def init_from_key_data(key_data):
