@@ -19,10 +19,11 @@ scaling alone. µs per step, best of ``--repeats``.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
+
+from report import emit
 
 ADAM_SHAPES = ((2, 500, 12), (2, 12, 500), (2, 6000), (12000,))
 
@@ -116,13 +117,7 @@ def main(argv=None) -> dict:
             "head_backward_products": backward_cases(args.steps, args.repeats),
         },
     }
-    if args.out:
-        from train.io import atomic_write_json
-
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(args.out, report)
-    print(json.dumps(report, indent=2))
-    return report
+    return emit(report, args.out)
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import emit  # noqa: E402
 
 CLASSES = ("matmul", "head_elementwise", "table_rows", "copy", "other")
 
@@ -77,9 +78,9 @@ def classify(line: str, comps: dict[str, list[str]]) -> str:
         return "matmul"
     if op == "copy":
         return "copy"
-    if re.search(r"[[,]500,12\]\{", shape):
+    if re.search(r"[\[,]500,12\]\{", shape):
         return "head_elementwise"
-    if re.search(r"[[,]500\]\{", shape):
+    if re.search(r"[\[,]500\]\{", shape):
         return "table_rows"
     return "other"
 
@@ -154,13 +155,7 @@ def main(argv=None) -> dict:
         "by_class": by_class,
         "top_ops": [{"name": n, **ops[n], "us_per_step": per_op[n]} for n in top],
     }
-    if args.out:
-        from train.io import atomic_write_json
-
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(args.out, report)
-    print(json.dumps(report, indent=2))
-    return report
+    return emit(report, args.out)
 
 
 if __name__ == "__main__":

@@ -209,11 +209,10 @@ def transition(learner: Learner, carry: Carry, action, reward, terminated, trunc
 def shaped(learner: Learner, carry: Carry, info: dict) -> jax.Array:
     """This step's shaping term ``γ Φ(s') − Φ(s)`` (:mod:`train.shaping`), float32 ``[]``."""
     cfg = learner.env.cfg
-    users = info.get("user_xy_m", getattr(learner.env_params, "user_xy_m", None))
     term = shaping.shaping_term(
         jaxuav.env.uav_xy_m(carry.env_state, cfg),
         info["uav_xy_m"],  # after the move, before any reset
-        users,
+        jaxuav.env.users_xy_m(carry.env_state, learner.env_params),  # this episode's drop
         cfg.area_m,
         learner.config.shaping_weight,
         learner.config.discount,
@@ -369,12 +368,14 @@ def episode_phases(learner: Learner, first_episode: int, end_episode: int) -> tu
     dense phase compiles two of the four.
     """
     config, optimizer = learner.config, learner.optimizer
-    numbers = np.arange(first_episode, max(end_episode, first_episode + 1), dtype=np.int64)
+    numbers = np.arange(first_episode, max(end_episode, first_episode + 1))
     length = config.steps_per_episode
-    first_counts = np.maximum(numbers * length - (config.batch_size - 1), 0)
-    end_counts = np.maximum((numbers + 1) * length - (config.batch_size - 1), 0)
     with jax.ensure_compile_time_eval():  # concrete even while a program is traced
-        spans = np.unique(np.asarray(optimizer.span_phase(first_counts, end_counts)))
+        spans = optimizer.span_phase(
+            learn_count(numbers * length, config.batch_size),
+            learn_count((numbers + 1) * length, config.batch_size),
+        )
+        spans = np.unique(np.asarray(spans))
     return tuple(optimizer.phases[i] for i in spans)
 
 
@@ -488,15 +489,13 @@ def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Ar
         steady = np.asarray(steady_chunk(config, chunk_firsts), bool)
     steady = np.broadcast_to(steady, chunk_firsts.shape)
     # The chunks before the first steady one (all of them when none is steady).
-    early_end = int(chunk_firsts[~steady].max()) + chunk if (~steady).any() else 0
+    early_end = int(chunk_firsts[~steady].max()) + chunk
     early = functools.partial(run, num_episodes=chunk, episodes=(0, early_end))
 
     def train(key: jax.Array):
         def one_chunk(carry, first):
-            if not steady.any():
+            if not steady.any():  # the first chunk never is (it starts at Adam step 0)
                 return early(carry, first_episode=first)
-            if steady.all():
-                return run(carry, chunk, first, steady=True)
             return jax.lax.cond(
                 steady_chunk(config, first),
                 lambda c: run(c, chunk, first, steady=True),
