@@ -331,3 +331,38 @@ def test_shaping_adds_the_potential_difference_to_the_stored_reward_only():
     plain = L.make_learner(preset("tiny"))
     unshaped = L.transition(plain, carry, action, reward, terminated, truncated, info).reward
     np.testing.assert_array_equal(unshaped, reward)  # weight 0: the environment's reward
+
+
+def test_dueling_head_is_value_plus_centred_advantages():
+    from train.network import QNetwork
+
+    net = QNetwork(num_actions=5, hidden_size=7, dueling=True)
+    obs = jax.random.uniform(jax.random.key(0), (3, 4))
+    params = net.init(jax.random.key(1), obs)
+    p = params["params"]
+    assert set(p) == {"input", "output", "value"}
+    hidden = np.maximum(np.asarray(obs) @ p["input"]["kernel"] + p["input"]["bias"], 0.0)
+    advantage = hidden @ p["output"]["kernel"] + p["output"]["bias"]
+    value = hidden @ p["value"]["kernel"] + p["value"]["bias"]
+    expected = value + advantage - advantage.mean(axis=-1, keepdims=True)
+    np.testing.assert_allclose(net.apply(params, obs), expected, rtol=1e-5, atol=1e-6)
+    plain = QNetwork(num_actions=5, hidden_size=7)
+    assert set(plain.init(jax.random.key(1), obs)["params"]) == {"input", "output"}
+
+
+def test_dueling_refuses_the_one_hot_state_by_name():
+    with pytest.raises(ValueError, match="dueling=True is out of range.*obs_mode='index'"):
+        preset("tiny", dueling=True)  # the tiny preset observes the one-hot index
+
+
+def test_dueling_trains_on_features_and_changes_the_run():
+    from train import learner as L
+
+    env = {"env_overrides": {"obs_mode": "features"}, "num_episodes": 4}
+    cfg = preset("tiny", dueling=True, **env)
+    train = jax.jit(L.make_train(cfg))
+    carry, metrics = train(jax.random.key(0))
+    assert carry.params["params"]["value"]["kernel"].shape == (1, cfg.hidden_size, 1)
+    assert np.all(np.isfinite(np.asarray(metrics["loss"])))
+    _, plain_metrics = jax.jit(L.make_train(preset("tiny", **env)))(jax.random.key(0))
+    assert not np.array_equal(np.asarray(metrics["loss"]), np.asarray(plain_metrics["loss"]))

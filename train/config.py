@@ -74,6 +74,11 @@ class DQNConfig:
         the distance to the nearest drone / area side`` (docs/model.md B3). It leaves the
         optimal policies unchanged and pays each step towards the users at once. 0 (the
         paper's reward) adds nothing; the reported rewards never include it.
+      dueling: a dueling Q-network (Wang et al. 2016): a state value and per-action
+        advantages on the hidden layer, ``Q = V + A - mean A`` (float observations
+        only, ``obs_mode="features"`` or ``"relative"``). It learns the differences
+        between actions, which are small against the values where a step's move changes
+        the reward little, as its own output.
     """
 
     env: jaxuav.EnvConfig = jaxuav.EnvConfig()
@@ -101,6 +106,7 @@ class DQNConfig:
     exploring_starts: bool = False
     learner: str = "iql"
     shaping_weight: float = 0.0
+    dueling: bool = False
 
     def __post_init__(self):
         if isinstance(self.env, dict):
@@ -195,9 +201,16 @@ def _check_options(cfg: DQNConfig) -> None:
         cfg.optimizer,
         "'adam' with obs_mode='features' (sparse_adam updates rows of the one-hot layer)",
     )
-    for name in ("double_dqn", "exploring_starts"):
+    for name in ("double_dqn", "exploring_starts", "dueling"):
         require(isinstance(getattr(cfg, name), bool), name, getattr(cfg, name), "True or False")
     require_choice("loss", cfg.loss, LOSSES)
+    require(
+        not cfg.dueling or cfg.env.obs_mode != "index",
+        "dueling",
+        cfg.dueling,
+        "False with obs_mode='index' (the one-hot layer's lazy Adam reads the paper's head; "
+        "use obs_mode='features' or 'relative')",
+    )
     require(
         math.isfinite(cfg.huber_delta) and cfg.huber_delta > 0,
         "huber_delta",

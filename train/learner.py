@@ -102,7 +102,7 @@ def epsilon_greedy(key_explore, key_random, q: jax.Array, eps) -> jax.Array:
 def make_network(config: DQNConfig, env) -> QNetwork:
     space = env.observation_space
     num_states = space.n if isinstance(space, jaxuav.spaces.Discrete) else None
-    return QNetwork(env.num_actions, config.hidden_size, num_states)
+    return QNetwork(env.num_actions, config.hidden_size, num_states, config.dueling)
 
 
 def make_optimizer(config: DQNConfig, env=None):

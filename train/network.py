@@ -1,4 +1,7 @@
-"""The paper's Q-network: one hidden layer of ReLU units over a one-hot (or feature) state."""
+"""The paper's Q-network: one hidden layer of ReLU units over a one-hot (or feature) state.
+
+Beyond the paper, a dueling head (Wang et al. 2016) on the same hidden layer.
+"""
 
 from __future__ import annotations
 
@@ -35,11 +38,15 @@ class QNetwork(nn.Module):
       hidden_size: hidden units (500 in the paper).
       num_states: size of the one-hot state for integer observations, or ``None``
         for float feature vectors (then the first layer is a plain ``Dense``).
+      dueling: ``Q(s, a) = V(s) + A(s, a) - mean_a' A(s, a')`` from two heads on the
+        hidden layer (``"value"``, one output, beside ``"output"``, the advantages),
+        float observations only; ``False`` is the paper's single head.
     """
 
     num_actions: int
     hidden_size: int = 500
     num_states: int | None = None
+    dueling: bool = False
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -47,7 +54,14 @@ class QNetwork(nn.Module):
             hidden = OneHotDense(self.num_states, self.hidden_size, name="input")(obs)
         else:
             hidden = nn.Dense(self.hidden_size, name="input")(obs)
-        return nn.Dense(self.num_actions, name="output")(nn.relu(hidden))
+        hidden = nn.relu(hidden)
+        q = nn.Dense(self.num_actions, name="output")(hidden)
+        if not self.dueling:
+            return q
+        # The advantages' mean is taken out so that V is the state's value and the heads
+        # are identifiable; the greedy action is the advantages' argmax (Wang et al. eq. 9).
+        value = nn.Dense(1, name="value")(hidden)
+        return value + q - jnp.mean(q, axis=-1, keepdims=True)
 
 
 def q_from_input_rows(params, input_rows: jax.Array) -> jax.Array:
