@@ -45,6 +45,9 @@ def test_the_panel_is_on_drops_no_tuning_run_used():
     vdn = by_name[("uav_3_users_6_pilots_4", "tuned_vdn")]
     assert vdn.learner == "vdn" and vdn.env.num_uavs == 3 and vdn.env.num_pilots == 4
     assert by_name[("paper_drop_11", "tuned")].learner == "iql"
+    largest = by_name[("uav_4_users_8_pilots_6_levels_5", "tuned")].env
+    assert (largest.num_uavs, largest.num_users, largest.num_pilots) == (4, 8, 6)
+    assert largest.num_power_levels == 5 and largest.obs_mode == "features"
     assert "panel" not in {r.part for r in study.plan(_args())}  # asked for by name only
     index = study.variant_config("tuned_index", study.PANEL["paper_drop_12"])
     assert index == study.variant_config("tuned", {"users_seed": 12, "env": {"obs_mode": "index"}})

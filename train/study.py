@@ -106,6 +106,12 @@ PANEL: dict[str, dict] = {
         "users_seed": 19,
         "env": {"num_uavs": 3, "num_users": 6, "num_pilots": 4},
     },
+    # n = 5 levels; feature observations (tuned's), since the one-hot table at this size
+    # is refused by the memory guard for 8 seeds.
+    "uav_4_users_8_pilots_6_levels_5": {
+        "users_seed": 20,
+        "env": {"num_uavs": 4, "num_users": 8, "num_pilots": 6, "num_power_levels": 5},
+    },
 }
 PANEL_VARIANTS = ("tuned", "tuned_vdn")
 
