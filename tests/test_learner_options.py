@@ -366,3 +366,52 @@ def test_dueling_trains_on_features_and_changes_the_run():
     assert np.all(np.isfinite(np.asarray(metrics["loss"])))
     _, plain_metrics = jax.jit(L.make_train(preset("tiny", **env)))(jax.random.key(0))
     assert not np.array_equal(np.asarray(metrics["loss"]), np.asarray(plain_metrics["loss"]))
+
+
+def test_matching_potential_by_hand():
+    from train.shaping import assignments, coverage_potential, matching_potential
+
+    drones = jnp.array([[0.0, 0.0], [100.0, 0.0]])
+    users = jnp.array([[100.0, 0.0], [0.0, 100.0]])
+    # drone 0 -> user 1 (100 m) and drone 1 -> user 0 (0 m) beats the other pairing.
+    np.testing.assert_allclose(matching_potential(drones, users, 500.0, 2.0), -2.0 * 50 / 500)
+    # Both users nearer drone 0 than drone 1: coverage ignores drone 1, matching does not.
+    far = jnp.array([[50.0, 50.0], [500.0, 500.0]])
+    moved = jnp.array([[50.0, 50.0], [400.0, 400.0]])
+    np.testing.assert_allclose(
+        coverage_potential(far, users, 500.0, 1.0), coverage_potential(moved, users, 500.0, 1.0)
+    )
+    assert matching_potential(moved, users, 500.0, 1.0) > matching_potential(far, users, 500.0, 1.0)
+    # More drones than users: each user gets a drone of its own (here the nearest two).
+    three = jnp.array([[100.0, 0.0], [0.0, 90.0], [400.0, 400.0]])
+    expected = -(0.0 + 10.0) / 2 / 500  # user 0 <- drone 0 (0 m), user 1 <- drone 1 (10 m)
+    np.testing.assert_allclose(matching_potential(three, users, 500.0, 1.0), expected, rtol=1e-6)
+    assert assignments(3, 2).shape == (6, 2, 2) and assignments(2, 3).shape == (6, 2, 2)
+
+
+def test_matching_shapes_the_stored_reward_and_refuses_too_many_assignments():
+    from train import learner as L
+    from train.shaping import matching_potential
+
+    cfg = preset("quick", shaping_weight=3.0, shaping_potential="matching")  # 2 drones, 2 users
+    learner = L.make_learner(cfg)
+    carry = L.init_carry(learner, jax.random.key(0))
+    action = jnp.zeros((learner.num_agents,), jnp.int32)
+    step = learner.env.step(jax.random.key(1), carry.env_state, action, learner.env_params)
+    reward, info = step[2], step[5]
+    stored = L.transition(learner, carry, action, reward, step[3], step[4], info).reward
+    users = learner.env_params.user_xy_m
+    before = jaxuav.env.uav_xy_m(carry.env_state, learner.env.cfg)
+    area = learner.env.cfg.area_m
+    expected = (
+        np.asarray(reward)
+        + cfg.discount * matching_potential(info["uav_xy_m"], users, area, 3.0)
+        - matching_potential(before, users, area, 3.0)
+    )
+    np.testing.assert_allclose(stored, expected, rtol=1e-5, atol=1e-6)
+    coverage = L.make_learner(preset("quick", shaping_weight=3.0))  # the drop: drone 0's cell
+    by_coverage = L.transition(coverage, carry, action, reward, step[3], step[4], info).reward
+    assert not np.allclose(by_coverage, stored)
+    with pytest.raises(ValueError, match="shaping_potential='matching' is out of range"):
+        overrides = {"num_uavs": 6, "num_users": 12}  # 12! / 6! = 665 280 assignments
+        preset("quick", shaping_potential="matching", env_overrides=overrides)

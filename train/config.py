@@ -10,12 +10,14 @@ import numpy as np
 
 import jaxuav
 from jaxuav.config import INT32_MAX, INT32_RANGE, require, require_choice
+from train.shaping import MAX_ASSIGNMENTS, POTENTIALS, num_assignments
 
 EPS_SCHEDULES = ("exponential", "linear")
 TARGET_UPDATE_UNITS = ("episodes", "steps")
 OPTIMIZERS = ("adam", "adam_dense", "sparse_adam")
 LEARNERS = ("iql", "vdn")  # train.team
 LOSSES = ("squared", "huber")
+SHAPING_POTENTIALS = POTENTIALS  # train.shaping
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
@@ -74,6 +76,10 @@ class DQNConfig:
         the distance to the nearest drone / area side`` (docs/model.md B3). It leaves the
         optimal policies unchanged and pays each step towards the users at once. 0 (the
         paper's reward) adds nothing; the reported rewards never include it.
+      shaping_potential: ``"coverage"`` (the potential above) or ``"matching"``
+        (``Φ = −w · min over one-to-one drone-user assignments of the mean distance /
+        area side``, which pulls every drone towards a user of its own; at most
+        100 000 assignments).
       dueling: a dueling Q-network (Wang et al. 2016): a state value and per-action
         advantages on the hidden layer, ``Q = V + A - mean A`` (float observations
         only, ``obs_mode="features"`` or ``"relative"``). It learns the differences
@@ -106,6 +112,7 @@ class DQNConfig:
     exploring_starts: bool = False
     learner: str = "iql"
     shaping_weight: float = 0.0
+    shaping_potential: str = "coverage"
     dueling: bool = False
 
     def __post_init__(self):
@@ -204,6 +211,17 @@ def _check_options(cfg: DQNConfig) -> None:
     for name in ("double_dqn", "exploring_starts", "dueling"):
         require(isinstance(getattr(cfg, name), bool), name, getattr(cfg, name), "True or False")
     require_choice("loss", cfg.loss, LOSSES)
+    require_choice("shaping_potential", cfg.shaping_potential, SHAPING_POTENTIALS)
+    if cfg.shaping_potential == "matching":
+        count = num_assignments(cfg.env.num_uavs, cfg.env.num_users)
+        require(
+            count <= MAX_ASSIGNMENTS,
+            "shaping_potential",
+            cfg.shaping_potential,
+            f"'coverage' here: {cfg.env.num_uavs} drones and {cfg.env.num_users} users have "
+            f"{count:.3g} one-to-one assignments, over the {MAX_ASSIGNMENTS} 'matching' "
+            "enumerates",
+        )
     require(
         not cfg.dueling or cfg.env.obs_mode != "index",
         "dueling",

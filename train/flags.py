@@ -42,6 +42,7 @@ CHOICES = {
     "optimizer": dqn_config.OPTIMIZERS,
     "loss": dqn_config.LOSSES,
     "learner": dqn_config.LEARNERS,
+    "shaping_potential": dqn_config.SHAPING_POTENTIALS,
 }
 TYPES = {"int": int, "float": float, "str": str}
 

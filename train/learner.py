@@ -216,6 +216,7 @@ def shaped(learner: Learner, carry: Carry, info: dict) -> jax.Array:
         cfg.area_m,
         learner.config.shaping_weight,
         learner.config.discount,
+        learner.config.shaping_potential,
     )
     return term.astype(jnp.float32)
 
