@@ -263,11 +263,19 @@ def test_every_config_field_has_a_generated_flag():
                 argv = [flag if value else "--no-" + flag[2:]]
             else:
                 argv = [flag, str(value)]
-            cfg = config_from_args(build_parser().parse_args(["--preset", "quick", *argv]))
+            # A dueling head needs float observations: quick's one-hot state refuses it.
+            needs_features = field.name == "dueling"
+            features = ["--obs-mode", "features"] if needs_features else []
+            cfg = config_from_args(
+                build_parser().parse_args(["--preset", "quick", *features, *argv])
+            )
             got = getattr(cfg.env if cls is jaxuav.EnvConfig else cfg, field.name)
             assert got == value, (flag, got, value)
             if field.name != "num_episodes":  # it also picks a chunk that divides it
-                changed = dataclasses.replace(source, **{field.name: value})
+                also = {}
+                if needs_features:
+                    also["env"] = dataclasses.replace(source.env, obs_mode="features")
+                changed = dataclasses.replace(source, **{field.name: value}, **also)
                 assert (cfg.env if cls is jaxuav.EnvConfig else cfg) == changed, flag
 
 
