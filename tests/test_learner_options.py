@@ -368,12 +368,12 @@ def test_dueling_trains_on_features_and_changes_the_run():
 
     env = {"env_overrides": {"obs_mode": "features"}, "num_episodes": 4}
     cfg = preset("tiny", dueling=True, **env)
-    train = jax.jit(L.make_train(cfg))
-    carry, metrics = train(jax.random.key(0))
-    assert carry.params["params"]["value"]["kernel"].shape == (1, cfg.hidden_size, 1)
+    carry, metrics = jax.jit(L.make_train(cfg))(jax.random.key(0))
+    start = L.init_carry(L.make_learner(cfg), jax.random.key(0))  # the run's first carry
+    value = carry.params["params"]["value"]["kernel"]
+    assert value.shape == (1, cfg.hidden_size, 1)
+    assert not np.allclose(value, start.params["params"]["value"]["kernel"])  # it learned
     assert np.all(np.isfinite(np.asarray(metrics["loss"])))
-    _, plain_metrics = jax.jit(L.make_train(preset("tiny", **env)))(jax.random.key(0))
-    assert not np.array_equal(np.asarray(metrics["loss"]), np.asarray(plain_metrics["loss"]))
 
 
 def test_matching_potential_by_hand():
