@@ -82,9 +82,9 @@ class DQNConfig:
         100 000 assignments).
       dueling: a dueling Q-network (Wang et al. 2016): a state value and per-action
         advantages on the hidden layer, ``Q = V + A - mean A`` (float observations
-        only, ``obs_mode="features"`` or ``"relative"``). It learns the differences
-        between actions, which are small against the values where a step's move changes
-        the reward little, as its own output.
+        only, ``obs_mode="features"`` or ``"relative"``). The advantages are an output
+        of their own, so differences between actions that are small against the
+        state's value (a lattice step against a power switch) are fitted directly.
     """
 
     env: jaxuav.EnvConfig = jaxuav.EnvConfig()

@@ -55,13 +55,14 @@ class QNetwork(nn.Module):
         else:
             hidden = nn.Dense(self.hidden_size, name="input")(obs)
         hidden = nn.relu(hidden)
-        q = nn.Dense(self.num_actions, name="output")(hidden)
+        head = nn.Dense(self.num_actions, name="output")(hidden)
         if not self.dueling:
-            return q
-        # The advantages' mean is taken out so that V is the state's value and the heads
-        # are identifiable; the greedy action is the advantages' argmax (Wang et al. eq. 9).
+            return head  # the Q-values
+        # ``head`` holds the advantages. Their mean is taken out so that V is the state's
+        # value and the two heads are identifiable (Wang et al. 2016, eq. 9); the greedy
+        # action is the advantages' argmax.
         value = nn.Dense(1, name="value")(hidden)
-        return value + q - jnp.mean(q, axis=-1, keepdims=True)
+        return value + head - jnp.mean(head, axis=-1, keepdims=True)
 
 
 def q_from_input_rows(params, input_rows: jax.Array) -> jax.Array:

@@ -19,8 +19,8 @@ one drone serves both users of a drop the other has no pull; under ``"matching"`
 drone is always pulled towards a user of its own. A potential-based term leaves the
 optimal policies of the MDP unchanged (Ng, Harada and Russell 1999); with time-limit
 truncation the trainer bootstraps, so ``F`` keeps ``γ Φ(s')`` on an episode's last step
-too. The learner stores the shaped reward; every reported
-reward (the metrics, ``train.evaluate``) is the environment's own.
+too. The learner stores the shaped reward; every reported reward (the metrics,
+``train.evaluate``) is the environment's own.
 """
 
 from __future__ import annotations
