@@ -398,14 +398,18 @@ def test_matching_potential_by_hand():
 
 
 def test_matching_shapes_the_stored_reward_and_refuses_too_many_assignments():
+    import types
+
     from train import learner as L
     from train.shaping import matching_potential
 
     cfg = preset("quick", shaping_weight=3.0, shaping_potential="matching")  # 2 drones, 2 users
     learner = L.make_learner(cfg)
-    carry = L.init_carry(learner, jax.random.key(0))
+    # What a transition reads of the carry (compiled: op by op this takes seconds).
+    obs, env_state = jax.jit(learner.env.reset)(jax.random.key(0), learner.env_params)
+    carry = types.SimpleNamespace(obs=obs, env_state=env_state)
     action = jnp.zeros((learner.num_agents,), jnp.int32)
-    step = learner.env.step(jax.random.key(1), carry.env_state, action, learner.env_params)
+    step = jax.jit(learner.env.step)(jax.random.key(1), env_state, action, learner.env_params)
     reward, info = step[2], step[5]
     stored = L.transition(learner, carry, action, reward, step[3], step[4], info).reward
     users = learner.env_params.user_xy_m
