@@ -10,7 +10,9 @@ is put in one class by what its HLO computes:
 
 * ``matmul``: a matrix product (a YNNPACK fusion or XLA's own ``dot``);
 * ``head_elementwise``: an elementwise loop over the output layer's ``[.., 500, 12]``
-  kernel or its moments (optax's Adam on the head);
+  kernel, or over the head's Adam vector (``[.., 6512]``: the output layer and the input
+  bias raveled, :func:`train.lazy_adam.ravel`) and the kernel's copy into it
+  (``[.., 6000]``): optax's Adam on the head;
 * ``table_rows``: a loop over 500-wide rows: the gathers and scatters of rows of the
   ``1936 × 500`` tables (the kernel and its lazy moments), the catch-up, the rows' Adam,
   the hidden layer's ReLU;
@@ -78,7 +80,7 @@ def classify(line: str, comps: dict[str, list[str]]) -> str:
         return "matmul"
     if op == "copy":
         return "copy"
-    if re.search(r"[\[,]500,12\]\{", shape):
+    if re.search(r"[\[,](500,12|6000|6512)\]\{", shape):
         return "head_elementwise"
     if re.search(r"[\[,]500\]\{", shape):
         return "table_rows"

@@ -11,6 +11,8 @@ reference measured in the same run:
   ``one_hot(state) @ W1`` input layer and ``optax.adam``;
 * ``ours``: the default optimiser ``"adam"``, the paper's Adam computed lazily and
   exactly on the one-hot layer (:mod:`train.lazy_adam`);
+* ``ours_tree_head``: ``ours`` with the head's Adam on optax's tree of leaves (the
+  layout before :func:`train.lazy_adam.ravel`), to measure that change in the same run;
 * ``ours_dense``: ``"adam_dense"``, the row-gather input layer with ``optax.adam``;
 * ``ours_sparse``: the opt-in ``sparse_adam`` (a different algorithm);
 * ``adam_floor``: no environment and no network, only one fused dense Adam pass
@@ -39,8 +41,21 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS = ("anchor", "reference", "ours", "ours_dense", "ours_sparse", "adam_floor")
-OPTIMIZER = {"reference": "adam_dense", "ours": "adam", "ours_dense": "adam_dense"}
+VARIANTS = (
+    "anchor",
+    "reference",
+    "ours",
+    "ours_tree_head",
+    "ours_dense",
+    "ours_sparse",
+    "adam_floor",
+)
+OPTIMIZER = {
+    "reference": "adam_dense",
+    "ours": "adam",
+    "ours_tree_head": "adam",
+    "ours_dense": "adam_dense",
+}
 
 
 def prepare_variant(variant: str, seeds: int, episode_length: int):
@@ -84,6 +99,13 @@ def prepare_variant(variant: str, seeds: int, episode_length: int):
             state["step"] += 1
 
         return play_anchor, compile_s
+    if variant == "ours_tree_head":  # this process only: each variant runs in its own
+        import train.optimizers
+
+        class TreeHeadLazyAdam(train.optimizers.LazyAdam):
+            ravel_head = False
+
+        train.optimizers.LazyAdam = TreeHeadLazyAdam
     cfg = preset(
         "paper",
         num_episodes=1,

@@ -112,3 +112,34 @@ def test_memory_estimate_is_the_carry_size():
     assert size > 2 * cfg.env.num_uavs * 4 * rows * 4  # weights, 2 moments, target; float32
     with pytest.raises(ValueError, match="fewer seeds"):
         driver.check_memory(cfg, 2, limit_bytes=size)
+
+
+def test_a_format_2_lazy_adam_checkpoint_is_migrated():
+    # Format 2 kept the lazy Adam's head moments as a tree; format 3 ravels them.
+    import jax
+    import optax
+
+    from train.lazy_adam import LazyAdam, _head_of, unravel_like
+
+    one = {
+        "params": {
+            "input": {"kernel": np.zeros((4, 3)), "bias": np.zeros(3)},
+            "output": {"kernel": np.zeros((3, 2)), "bias": np.zeros(2)},
+        }
+    }
+    params = jax.tree.map(lambda x: np.stack([x, x]), one)  # two agents
+    state = jax.vmap(LazyAdam(1e-3).init)(params)
+    size = 3 + 3 * 2 + 2
+    mu = np.arange(2 * size, dtype=np.float32).reshape(2, size)
+    nu = mu + 100
+    as_tree = jax.vmap(lambda v: unravel_like(_head_of(one), v))
+    adam, empty = state.head
+    old_head = (optax.ScaleByAdamState(adam.count, as_tree(mu), as_tree(nu)), empty)
+    arrays = io.tree_to_arrays({"opt_state": state._replace(head=old_head)})
+    arrays["__format__"] = np.asarray(2)
+    template = {"opt_state": state}
+    assert set(io.tree_to_arrays(template)) != set(arrays)  # the layouts do differ
+    restored = io.arrays_to_tree(template, arrays)["opt_state"]
+    np.testing.assert_array_equal(restored.head[0].mu, mu)
+    np.testing.assert_array_equal(restored.head[0].nu, nu)
+    np.testing.assert_array_equal(restored.rows.mu, state.rows.mu)

@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 
-from train.lazy_adam import LazyAdam, gauss2
+from train.lazy_adam import LazyAdam, gauss2, ravel, unravel_like
 from train.sparse_adam import SparseAdam
 
 NUM_ROWS, WIDTH, BATCH = 300, 16, 10
@@ -401,3 +401,47 @@ def test_a_program_compiles_the_phases_its_episodes_reach():
     assert phases("tiny", optimizer="adam_dense") == (None,)  # one phase: no branches
     late = episode_phases(make_learner(preset("paper")), 20, 30)  # Adam steps past 39 991
     assert late == ("steady",)
+
+
+def test_ravel_and_unravel_are_inverse_in_leaf_order():
+    tree = {"b": jnp.arange(3.0), "a": {"k": jnp.arange(6.0).reshape(2, 3) + 10}}
+    flat = ravel(tree)
+    # jax.tree.leaves order: dict keys sorted, so "a" (the [2, 3] leaf) comes first.
+    np.testing.assert_array_equal(flat, [10, 11, 12, 13, 14, 15, 0, 1, 2])
+    back = unravel_like(tree, flat)
+    assert jax.tree.all(jax.tree.map(lambda x, y: bool((x == y).all()), tree, back))
+
+
+class TreeHeadLazyAdam(LazyAdam):
+    ravel_head = False  # the earlier layout (bench/train_throughput.py's ours_tree_head)
+
+
+@pytest.mark.parametrize("opt_class", [LazyAdam, TreeHeadLazyAdam])
+def test_the_head_is_stepped_as_optax_adam_steps_it(opt_class):
+    # The head (raveled, or as a tree) takes optax's arithmetic: compare one step per
+    # leaf with optax.adam on the tree (rounding may differ in the last place, not more).
+    kernel = jnp.linspace(-1.0, 1.0, 4 * WIDTH).reshape(4, WIDTH)
+    params = params_of(kernel)
+    grads = jax.tree.map(
+        lambda x: jnp.cos(jnp.arange(x.size, dtype=x.dtype)).reshape(x.shape), params
+    )
+    opt = opt_class(LR, b1=B1, b2=B2, eps=EPS)
+    state = opt.init(params)
+    rows = jnp.array([1, 2])
+    new, _ = opt.apply(
+        params,
+        state,
+        rows,
+        opt.read(params, state, rows),
+        grads["params"]["input"]["kernel"][rows],
+        grads,
+        True,
+        phase="dense",
+        kernel_grad=grads["params"]["input"]["kernel"],
+    )
+    tx = optax.adam(LR, b1=B1, b2=B2, eps=EPS)
+    updates, _ = tx.update(grads, tx.init(params), params)
+    expected = optax.apply_updates(params, updates)
+    for leaf in (("input", "bias"), ("output", "kernel"), ("output", "bias")):
+        got, want = new["params"][leaf[0]][leaf[1]], expected["params"][leaf[0]][leaf[1]]
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9, err_msg=str(leaf))

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import subprocess
 import tempfile
 import zipfile
@@ -180,9 +181,37 @@ def environment_manifest() -> dict:
     }
 
 
-#: Version of the checkpoint layout; a checkpoint of another version is refused.
-CHECKPOINT_FORMAT = 2
+#: Version of the checkpoint layout. Format 2 is read and migrated (below); any other
+#: version is refused.
+CHECKPOINT_FORMAT = 3
 _FORMAT_KEY = "__format__"
+
+
+def _key_parts(suffix: str) -> tuple[str, ...]:
+    """``"['params']['output']['kernel']"`` -> ``("params", "output", "kernel")``."""
+    return tuple(re.findall(r"\['([^']*)'\]", suffix))
+
+
+def _from_format_2(arrays: dict[str, np.ndarray], template_leaves) -> dict[str, np.ndarray]:
+    """Format 2 to 3: the lazy Adam's head moments, once a tree, are one vector per agent.
+
+    Format 3 keeps the Adam state of every leaf but the one-hot kernel raveled and
+    concatenated (``train.lazy_adam.ravel``: ``jax.tree.leaves`` order, the dict keys
+    sorted). A template leaf ``name`` of shape ``[..., P]`` that the file lacks is rebuilt
+    from the file's entries ``name['a']['b']…`` in that order, each flattened past the
+    leading axes; every other entry is read as it is.
+    """
+    out = dict(arrays)
+    for path, leaf in template_leaves:
+        name = jax.tree_util.keystr(path)
+        if name in out:
+            continue
+        parts = sorted((_key_parts(k[len(name) :]), k) for k in arrays if k.startswith(name + "['"))
+        if not parts:
+            continue
+        lead = leaf.shape[:-1]
+        out[name] = np.concatenate([np.reshape(out.pop(k), (*lead, -1)) for _, k in parts], axis=-1)
+    return out
 
 
 def tree_to_arrays(tree) -> dict[str, np.ndarray]:
@@ -200,12 +229,14 @@ def tree_to_arrays(tree) -> dict[str, np.ndarray]:
 def arrays_to_tree(template, arrays: dict[str, np.ndarray], source="checkpoint"):
     """Inverse of :func:`tree_to_arrays` given a template with the same structure."""
     version = int(arrays[_FORMAT_KEY]) if _FORMAT_KEY in arrays else 1
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    if version == 2:
+        arrays, version = _from_format_2(arrays, leaves), CHECKPOINT_FORMAT
     if version != CHECKPOINT_FORMAT:
         raise RunFileError(
             f"{source} has format {version}, this version of jaxuav reads format "
             f"{CHECKPOINT_FORMAT}: resume it with the jaxuav version that wrote it"
         )
-    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
     names = [jax.tree_util.keystr(path) for path, _ in leaves]
     stored = set(arrays) - {_FORMAT_KEY}
     missing, unexpected = sorted(set(names) - stored), sorted(stored - set(names))

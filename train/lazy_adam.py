@@ -35,7 +35,9 @@ any ``k``. The atoms past ``j = J`` (``(β1/√β2)^J < 1e-10``) are dropped.
   float64. At ``c = bias_until`` every row is brought up to date once, so that no
   later catch-up reaches back into the bias-corrected steps.
 
-Every other parameter (the input bias and the output layer) gets ``optax.adam``.
+Every other parameter (the input bias and the output layer) gets ``optax.adam``, on
+one vector that :func:`ravel` concatenates from those leaves (its moments are stored so):
+the same arithmetic, and on this CPU about 3x faster than on the ``[500, 12]`` kernel.
 
 **Branches under vmap.** The phase is a ``lax.switch`` on the step count. Under a
 vmap over seeds the state's count is a batched value and the switch would run every
@@ -77,7 +79,7 @@ class RowState(NamedTuple):
 class LazyAdamState(NamedTuple):
     count: jax.Array  # [] int32 Adam steps applied (optax's count)
     rows: RowState
-    head: Any  # optax.adam state of every other leaf
+    head: Any  # optax.adam state of every other leaf, raveled into one vector (see ravel)
 
 
 class Rows(NamedTuple):
@@ -136,6 +138,10 @@ class LazyAdam:
       bias_until: last step whose bias correction ``1 − β2^s`` is not 1 in float32.
     """
 
+    #: Step the head on one raveled vector (:func:`ravel`); ``False`` keeps optax's tree of
+    #: leaves, the earlier layout (``bench/train_throughput.py``'s ``ours_tree_head``).
+    ravel_head = True
+
     def __init__(self, learning_rate: float, b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8):
         if not (0.0 < b1 < 1.0 and 0.0 < b2 < 1.0 and b1 < math.sqrt(b2)):
             raise ValueError(
@@ -184,7 +190,8 @@ class LazyAdam:
             jnp.zeros_like(kernel),
             jnp.zeros(kernel.shape[:1], jnp.int32),
         )
-        head = self._head.init(_head_of(params))
+        head = _head_of(params)
+        head = self._head.init(ravel(head) if self.ravel_head else head)
         return LazyAdamState(jnp.zeros((), jnp.int32), rows, head)
 
     def read(self, params, state: LazyAdamState, rows, phase_count=None, phase=None) -> Rows:
@@ -246,8 +253,8 @@ class LazyAdam:
         count = state.count + (1 if enabled is True else jnp.asarray(enabled, jnp.int32))
         c = state.count if phase_count is None else jnp.asarray(phase_count, jnp.int32)
         head_params = _head_of(params)
-        head, head_state = self._head.update(_head_of(head_grads), state.head, head_params)
-        head = gated(enabled, optax.apply_updates(head_params, head), head_params)
+        head, head_state = self._head_step(head_params, _head_of(head_grads), state.head)
+        head = gated(enabled, head, head_params)
         head_state = gated(enabled, head_state, state.head)
         kernel = _get(params, KERNEL_PATH)
         stored = (kernel, state.rows.mu, state.rows.nu, state.rows.last)
@@ -290,6 +297,15 @@ class LazyAdam:
             lambda: self.materialize(params, state, c + 1),
             lambda: (params, state),
         )
+
+    def _head_step(self, head_params, head_grads, head_state):
+        """optax's Adam step on the head: ``(new head params, new head state)``."""
+        if not self.ravel_head:
+            update, head_state = self._head.update(head_grads, head_state, head_params)
+            return optax.apply_updates(head_params, update), head_state
+        flat_params = ravel(head_params)
+        update, head_state = self._head.update(ravel(head_grads), head_state, flat_params)
+        return unravel_like(head_params, optax.apply_updates(flat_params, update)), head_state
 
     def materialize(self, params, state: LazyAdamState, phase_count=None, phase=None):
         """Every row brought up to date: the parameters and moments dense Adam would hold."""
@@ -413,6 +429,26 @@ def _head_of(tree):
     inner = dict(tree["params"])
     inner["input"] = {k: v for k, v in inner["input"].items() if k != "kernel"}
     return dict(tree, params=inner)
+
+
+def ravel(tree) -> jax.Array:
+    """Every leaf of ``tree`` raveled and concatenated (in ``jax.tree.leaves`` order), ``[P]``.
+
+    Why: XLA's CPU loops vectorise along the innermost axis, and the output kernel's is
+    its 12 actions; optax's Adam on the ``[500, 12]`` leaf runs about 3x slower than on
+    the same numbers as one vector (``bench/layout_cost.py``). A plain reshape does not
+    help (XLA moves it back); a concatenation is a real copy into the flat layout.
+    """
+    return jnp.concatenate([jnp.ravel(x) for x in jax.tree.leaves(tree)])
+
+
+def unravel_like(tree, flat: jax.Array):
+    """Inverse of :func:`ravel`: ``flat [P]`` cut into the leaves of ``tree``'s shapes."""
+    leaves, treedef = jax.tree.flatten(tree)
+    ends = np.cumsum([x.size for x in leaves])
+    assert flat.shape == (int(ends[-1]),), (flat.shape, ends[-1])
+    parts = [flat[e - x.size : e].reshape(x.shape) for x, e in zip(leaves, ends, strict=True)]
+    return jax.tree.unflatten(treedef, parts)
 
 
 def _with_head(params, head):
