@@ -1,5 +1,7 @@
 """Team learners: VDN's shared-out targets by hand, and one step against a joint-loss reference."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -168,3 +170,33 @@ def test_vdn_stores_the_team_reward_and_trains_end_to_end():
     np.testing.assert_array_equal(stored[0], stored[1])
     own = np.asarray(metrics["episode_reward"])  # [episodes, A]: each drone's own users
     np.testing.assert_allclose(own.sum(-1), np.asarray(metrics["team_reward"]), rtol=1e-5)
+
+
+def test_team_spirit_mixes_each_reward_with_the_team_share_by_hand():
+    own = jnp.array([3.0, 1.0, 0.0])
+    info = {"team_reward": jnp.float32(4.0)}  # the team's share: 4 / 3 drones
+    mixed = team.Independent(0.25).stored_reward(own, info)
+    np.testing.assert_allclose(mixed, 0.75 * np.array([3.0, 1.0, 0.0]) + 0.25 * 4.0 / 3)
+    assert team.Independent(0.0).stored_reward(own, info) is own  # the paper's, untouched
+    np.testing.assert_allclose(team.Independent(1.0).stored_reward(own, info), [4 / 3] * 3)
+
+
+def test_team_spirit_reaches_the_stored_reward_and_is_refused_for_vdn():
+    cfg = _config(
+        "adam_dense",
+        "index",
+        env=jaxuav.EnvConfig(lattice_spacing_m=125.0, episode_length=30, reward_mode="per_agent"),
+    )
+    spirited = dataclasses.replace(cfg, learner="iql", team_spirit=0.5)
+    carry, metrics = jax.jit(L.make_train(spirited))(jax.random.key(0))
+    stored = np.asarray(carry.memory.data.reward)  # [A, capacity]
+    # Each slot's two rewards are r_i / 2 + team / 4: not one team value (VDN's), and
+    # not the run without the mix.
+    assert not np.allclose(stored[0], stored[1])
+    plain, _ = jax.jit(L.make_train(dataclasses.replace(cfg, learner="iql")))(jax.random.key(0))
+    assert not np.allclose(stored, np.asarray(plain.memory.data.reward))
+    assert np.isfinite(np.asarray(metrics["loss"])).all()
+    with pytest.raises(ValueError, match="team_spirit=0.5 is out of range: allowed 0 with"):
+        dataclasses.replace(cfg, learner="vdn", team_spirit=0.5)
+    with pytest.raises(ValueError, match="team_spirit=2 is out of range: allowed a float"):
+        dataclasses.replace(cfg, learner="iql", team_spirit=2)

@@ -80,6 +80,11 @@ class DQNConfig:
         (``Φ = −w · min over one-to-one drone-user assignments of the mean distance /
         area side``, which pulls every drone towards a user of its own; at most
         100 000 assignments).
+      team_spirit: ``τ`` in [0, 1], independent learners only: each drone stores
+        ``(1 - τ) r_i + τ r_team / |A|``, its own reward mixed with an equal share of the
+        team's (:mod:`train.team`). 0 (the default) is the drone's own reward; a value
+        between lets a selfish drone see what it costs the others, and an idle drone
+        what it could add.
       dueling: a dueling Q-network (Wang et al. 2016): a state value and per-action
         advantages on the hidden layer, ``Q = V + A - mean A`` (float observations
         only, ``obs_mode="features"`` or ``"relative"``). The advantages are an output
@@ -113,6 +118,7 @@ class DQNConfig:
     learner: str = "iql"
     shaping_weight: float = 0.0
     shaping_potential: str = "coverage"
+    team_spirit: float = 0.0
     dueling: bool = False
 
     def __post_init__(self):
@@ -243,6 +249,19 @@ def _check_options(cfg: DQNConfig) -> None:
         "shaping_weight",
         cfg.shaping_weight,
         "a float >= 0",
+    )
+    require(
+        isinstance(cfg.team_spirit, (int, float)) and 0 <= cfg.team_spirit <= 1,
+        "team_spirit",
+        cfg.team_spirit,
+        "a float in [0, 1]",
+    )
+    require(
+        not cfg.team_spirit or cfg.learner == "iql",
+        "team_spirit",
+        cfg.team_spirit,
+        f"0 with learner={cfg.learner!r} (it mixes independent learners' rewards; "
+        "VDN trains on the team reward)",
     )
     if cfg.exploring_starts:
         require(

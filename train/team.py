@@ -1,7 +1,10 @@
 """How the drones learn together: independent learners (the paper's) or value decomposition.
 
 ``learner="iql"`` (the default): each drone is its own DQN on its own reward, with its
-own minibatch (Tampuu et al. 2017's independent Q-learning; the paper's learner).
+own minibatch (Tampuu et al. 2017's independent Q-learning; the paper's learner). With
+``team_spirit`` τ > 0 the reward each drone stores is mixed with the team's mean,
+``r_i' = (1 - τ) r_i + τ r_team / |A|`` (the "team spirit" of OpenAI Five, Berner et al.
+2019): τ = 0 is the drone's own reward, τ = 1 an equal share of the team's.
 
 ``learner="vdn"``: value decomposition (Sunehag et al. 2018). The team's value is the
 sum of the drones' ``Q_tot(s, a) = Σ_i Q_i(o_i, a_i)``, trained on the **team reward**
@@ -35,12 +38,18 @@ from train import replay
 
 @dataclasses.dataclass(frozen=True)
 class Independent:
-    """``iql``: every drone on its own reward and its own minibatch."""
+    """``iql``: every drone on its own reward (mixed by ``team_spirit``), its own minibatch."""
 
+    team_spirit: float = 0.0
     joint_sample = False
 
     def stored_reward(self, reward: jax.Array, info: dict) -> jax.Array:
-        return reward
+        """``reward [A]`` as each drone stores it: ``(1 - τ) r_i + τ r_team / A``."""
+        if not self.team_spirit:
+            return reward  # the paper's: the same values, not a rounding of them
+        chex.assert_rank(reward, 1)
+        share = info["team_reward"].astype(reward.dtype) / reward.shape[0]
+        return (1.0 - self.team_spirit) * reward + self.team_spirit * share
 
     def batch(self, optimizer, carry, batch, discount, count, phase) -> replay.Transition:
         return batch
@@ -96,4 +105,6 @@ def shared_rewards(batch: replay.Transition, discount, q_taken, next_value) -> j
 
 def make_team(config):
     """The team learner ``config.learner`` names."""
-    return {"iql": Independent, "vdn": ValueDecomposition}[config.learner]()
+    if config.learner == "iql":
+        return Independent(config.team_spirit)
+    return {"vdn": ValueDecomposition}[config.learner]()
