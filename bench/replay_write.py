@@ -5,13 +5,15 @@ The trainer writes each step's transition into one slot of the ring
 masked select over the whole memory, ``capacity × transition size`` per step: little for
 the paper's 1000 one-hot indices, most of the step for ``tuned``'s 10 000 feature
 vectors. This times the steady-state chunk (``bench/chunk_timing.py``; 1 seed, one
-process per measurement) with each write, for each configuration:
+process per measurement, ``--processes`` processes per write, interleaved, and the
+median of their best chunks reported: one process of this machine can run 15 % slower
+than the next) with each write, for each configuration:
 
 * ``paper``: the paper preset (one-hot index, memory 1000);
 * ``tuned``: ``--preset tuned`` (features, memory 10 000), 2 drones × 2 users;
 * ``tuned_3x6x4``: ``tuned`` on the panel's 3 drones × 6 users × 4 pilots (drop 19).
 
-    PJRT_NPROC=1 python bench/replay_write.py --out results/bench/replay_write.json
+    PJRT_NPROC=1 python bench/replay_write.py --processes 3 --out results/bench/replay_write.json
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import emit  # noqa: E402
@@ -67,6 +71,7 @@ def main(argv=None) -> dict:
     p.add_argument("--configs", nargs="+", choices=CONFIGS, default=list(CONFIGS))
     p.add_argument("--steps", type=int, default=4000, help="environment steps per timed chunk")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--processes", type=int, default=1, help="processes per measurement")
     p.add_argument("--out", type=Path)
     p.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -77,11 +82,16 @@ def main(argv=None) -> dict:
 
     rows = []
     for name in args.configs:
-        for write in WRITES:
-            cmd = [sys.executable, __file__, "--child", name, write]
-            cmd += ["--steps", str(args.steps), "--repeats", str(args.repeats)]
-            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-            rows.append(json.loads(out.strip().splitlines()[-1]))
+        per_process = {write: [] for write in WRITES}
+        for _ in range(args.processes):
+            for write in WRITES:
+                cmd = [sys.executable, __file__, "--child", name, write]
+                cmd += ["--steps", str(args.steps), "--repeats", str(args.repeats)]
+                out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+                per_process[write].append(json.loads(out.strip().splitlines()[-1])["us_per_step"])
+        for write, times in per_process.items():
+            median = float(np.median(times))
+            rows.append({"config": name, "write": write, "us_per_step": median, "runs": times})
     for row in rows:
         masked = next(r for r in rows if r["config"] == row["config"] and r["write"] == "masked")
         row["speedup_vs_masked"] = masked["us_per_step"] / row["us_per_step"]
