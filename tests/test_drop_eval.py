@@ -84,9 +84,9 @@ def test_the_any_drop_preset_is_tuned_over_drops_with_users_in_view():
     tuned, any_drop = preset("tuned"), preset("any-drop")
     changed = {k for k, v in any_drop.to_dict().items() if k != "env" and v != tuned.to_dict()[k]}
     env = {k for k, v in any_drop.env.__dict__.items() if v != getattr(tuned.env, k)}
-    assert changed == {"batch_size", "learner", "shaping_weight"}
+    assert changed == {"batch_size", "shaping_weight", "team_spirit"}
     assert env == {"users", "obs_mode"}
     assert (any_drop.env.users, any_drop.env.obs_mode) == ("per_episode", "relative")
-    assert (any_drop.learner, any_drop.shaping_weight) == ("vdn", 100.0)
+    assert (any_drop.learner, any_drop.shaping_weight, any_drop.team_spirit) == ("iql", 100.0, 0.9)
     parsed = dqn.config_from_args(dqn.build_parser().parse_args(["--preset", "any-drop"]))
     assert parsed == any_drop

@@ -379,16 +379,18 @@ def _any_drop() -> DQNConfig:
     # new drop at every reset and observations that see the users and the other drones
     # (offsets), so that what is learned is where to fly given the users, not where
     # this drop's users stand. A minibatch of 64: a policy over drops is a function of the
-    # users' offsets, which 10 transitions a step fit too noisily. Value decomposition on
-    # the team reward, and shaping towards the users (w = 100): on the tuning seeds and
-    # drops (docs/study.md, t3 -> t9 -> t11) they lift the mean from 80.7 to 87.2 and 90.1 %.
+    # users' offsets, which 10 transitions a step fit too noisily. Shaping towards the
+    # users (w = 100), and independent learners whose reward is 90 % an equal share of the
+    # team's (team_spirit 0.9): on the tuning seeds and drops (docs/study.md, t3 -> t7 ->
+    # t18) the mean goes 80.7 -> 79.5 -> 95.7 %; value decomposition (t11, 90.1 %) and
+    # the whole team share (t19, 88.0 %) leave the second drone parked on its corner.
     tuned = _tuned()
     return dataclasses.replace(
         tuned,
         env=dataclasses.replace(tuned.env, users="per_episode", obs_mode="relative"),
         batch_size=64,
-        learner="vdn",
         shaping_weight=100.0,
+        team_spirit=0.9,
     )
 
 
