@@ -107,4 +107,5 @@ def make_team(config):
     """The team learner ``config.learner`` names."""
     if config.learner == "iql":
         return Independent(config.team_spirit)
-    return {"vdn": ValueDecomposition}[config.learner]()
+    assert config.learner == "vdn", config.learner  # DQNConfig validates the choice
+    return ValueDecomposition()
