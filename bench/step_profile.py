@@ -95,7 +95,7 @@ def make_stage_run(stage: str, steps: int):
         )
         unused = [reward]
         if level >= 2:
-            memory = replay.add(memory, transition, step_number % cfg.buffer_size)  # as trained
+            memory = replay.add(memory, transition)
         if level >= 3:
             batch = replay.sample(memory, k_sample, batch_size)
             unused = [batch.reward, batch.next_obs]

@@ -54,8 +54,9 @@ def test_no_import_cycles():
 def test_figures_import_no_trainer_code():
     graph = project_imports()
     for module, targets in graph.items():
-        if module.startswith("figures") and module != "figures.episode":
-            # figures.episode plays a saved policy: the one figure that needs the trainer.
+        if module.startswith("figures") and module not in ("figures.episode", "figures.parked"):
+            # figures.episode plays a saved policy; figures.parked reads a run's start
+            # points from its environment: the figures that need the trainer's modules.
             # train.io and train.metrics_log read run files, train.errors ends a command:
             # none of them is trainer code.
             allowed = ("train.io", "train.metrics_log", "train.errors")

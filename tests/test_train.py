@@ -52,25 +52,9 @@ def test_replay_wraps_around_and_keeps_the_newest():
     np.testing.assert_array_equal(np.sort(memory.data.obs[1]), [12, 13, 14])
 
 
-def test_replay_writes_the_same_with_an_unbatched_slot_under_a_vmap():
-    def fill(slot_given):
-        def run(offset):
-            memory = replay.init(example(), capacity=3)
-            for t in range(5):
-                tr = example().replace(obs=jnp.array([t, 10 + t], jnp.int32) + offset)
-                memory = replay.add(memory, tr, t % 3 if slot_given else None)
-            return memory
-
-        return jax.vmap(run)(jnp.arange(2) * 100)  # two "seeds", the slot unbatched
-
-    by_slot, by_mask = fill(True), fill(False)
-    assert jax.tree.all(jax.tree.map(lambda a, b: bool((a == b).all()), by_slot, by_mask))
-    np.testing.assert_array_equal(by_slot.data.obs[1, 0], [103, 104, 102])
-
-
 def test_the_trainer_writes_at_the_memory_position():
-    # The trainer passes step_number % capacity as the slot; replay.add's own position
-    # must agree with it after a run (one write per step from step 0), the ring wrapped.
+    # One write per environment step from step 0: the ring's position after a run that
+    # wrapped it is the step count modulo the capacity.
     cfg = tiny(buffer_size=13)
     carry, _ = jax.jit(make_train(cfg))(jax.random.key(0))
     steps = cfg.num_episodes * cfg.steps_per_episode

@@ -202,6 +202,23 @@ def _check_schedule(cfg: DQNConfig) -> None:
     )
 
 
+def _check_team_spirit(cfg: DQNConfig) -> None:
+    """``team_spirit`` in [0, 1], and 0 unless the drones learn independently."""
+    require(
+        isinstance(cfg.team_spirit, (int, float)) and 0 <= cfg.team_spirit <= 1,
+        "team_spirit",
+        cfg.team_spirit,
+        "a float in [0, 1]",
+    )
+    require(
+        not cfg.team_spirit or cfg.learner == "iql",
+        "team_spirit",
+        cfg.team_spirit,
+        f"0 with learner={cfg.learner!r} (it mixes independent learners' rewards; "
+        "VDN trains on the team reward)",
+    )
+
+
 def _check_options(cfg: DQNConfig) -> None:
     """The choices, the learner options, the drop's seed and the antennas."""
     require_choice("eps_schedule", cfg.eps_schedule, EPS_SCHEDULES)
@@ -250,19 +267,7 @@ def _check_options(cfg: DQNConfig) -> None:
         cfg.shaping_weight,
         "a float >= 0",
     )
-    require(
-        isinstance(cfg.team_spirit, (int, float)) and 0 <= cfg.team_spirit <= 1,
-        "team_spirit",
-        cfg.team_spirit,
-        "a float in [0, 1]",
-    )
-    require(
-        not cfg.team_spirit or cfg.learner == "iql",
-        "team_spirit",
-        cfg.team_spirit,
-        f"0 with learner={cfg.learner!r} (it mixes independent learners' rewards; "
-        "VDN trains on the team reward)",
-    )
+    _check_team_spirit(cfg)
     if cfg.exploring_starts:
         require(
             cfg.env.num_uavs <= cfg.env.num_cells,

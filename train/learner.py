@@ -283,10 +283,7 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
         key_env, carry.env_state, action, learner.env_params
     )
     stored = transition(learner, carry, action, reward, terminated, truncated, info)
-    # The slot as an unbatched value (step_number is unbatched under a vmap over seeds):
-    # an in-place write of one slot (replay.add).
-    slot = step_number % config.buffer_size
-    carry = carry.replace(memory=replay.add(carry.memory, stored, slot))
+    carry = carry.replace(memory=replay.add(carry.memory, stored))
     # Once the memory holds a batch every step learns (learn gates the first steps).
     # In the steady phase the memory is long full: a static True compiles no gate.
     can_learn = True if phase == "steady" else replay.can_sample(carry.memory, config.batch_size)

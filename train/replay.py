@@ -53,29 +53,17 @@ def init(example: Transition, capacity: int) -> ReplayState:
     return ReplayState(data=data, position=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
-def add(state: ReplayState, transition: Transition, position=None) -> ReplayState:
-    """Write one transition per agent at ``position``, overwriting the oldest when full.
-
-    ``position`` (optional) is the write slot as a value that is not batched under a vmap
-    over seeds: the trainer passes its step number modulo the capacity, which equals
-    ``state.position`` (one write per environment step from step 0). With it the write
-    is an in-place update of one slot; without it, a masked select over the whole memory
-    (a slot index batched over seeds would make ``.at[].set`` a batched scatter). The
-    select costs ``capacity × transition size`` per step: little for the paper's 1000
-    one-hot indices, most of the step for 10 000 feature vectors.
-    """
+def add(state: ReplayState, transition: Transition) -> ReplayState:
+    """Write one transition per agent at ``position``, overwriting the oldest when full."""
     chex.assert_trees_all_equal_dtypes(transition, jax.tree.map(lambda x: x[:, 0], state.data))
     capacity = state.data.reward.shape[1]
-    if position is None:
-        hit = jnp.arange(capacity) == state.position
+    # A masked select rather than .at[].set: under a vmap over seeds the latter is a
+    # batched scatter, which XLA lowers to more ops inside the training scan.
+    hit = jnp.arange(capacity) == state.position
 
-        def write(buf, x):
-            mask = hit.reshape((1, capacity) + (1,) * (buf.ndim - 2))
-            return jnp.where(mask, x[:, None], buf)
-    else:
-
-        def write(buf, x):
-            return jax.lax.dynamic_update_index_in_dim(buf, x, position, axis=1)
+    def write(buf, x):
+        mask = hit.reshape((1, capacity) + (1,) * (buf.ndim - 2))
+        return jnp.where(mask, x[:, None], buf)
 
     data = jax.tree.map(write, state.data, transition)
     return ReplayState(
