@@ -12,7 +12,8 @@ reference measured in the same run:
 * ``ours``: the default optimiser ``"adam"``, the paper's Adam computed lazily and
   exactly on the one-hot layer (:mod:`train.lazy_adam`);
 * ``ours_tree_head``: ``ours`` with the head's Adam on optax's tree of leaves (the
-  layout before :func:`train.lazy_adam.ravel`), to measure that change in the same run;
+  layout before the head was raveled, :mod:`train.lazy_adam`), to measure that change
+  in the same run;
 * ``ours_dense``: ``"adam_dense"``, the row-gather input layer with ``optax.adam``;
 * ``ours_sparse``: the opt-in ``sparse_adam`` (a different algorithm);
 * ``adam_floor``: no environment and no network, only one fused dense Adam pass

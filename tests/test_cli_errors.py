@@ -118,8 +118,9 @@ def test_a_format_2_lazy_adam_checkpoint_is_migrated():
     # Format 2 kept the lazy Adam's head moments as a tree; format 3 ravels them.
     import jax
     import optax
+    from jax.flatten_util import ravel_pytree
 
-    from train.lazy_adam import LazyAdam, _head_of, unravel_like
+    from train.lazy_adam import LazyAdam, _head_of
 
     one = {
         "params": {
@@ -132,7 +133,7 @@ def test_a_format_2_lazy_adam_checkpoint_is_migrated():
     size = 3 + 3 * 2 + 2
     mu = np.arange(2 * size, dtype=np.float32).reshape(2, size)
     nu = mu + 100
-    as_tree = jax.vmap(lambda v: unravel_like(_head_of(one), v))
+    as_tree = jax.vmap(ravel_pytree(_head_of(one))[1])
     adam, empty = state.head
     old_head = (optax.ScaleByAdamState(adam.count, as_tree(mu), as_tree(nu)), empty)
     arrays = io.tree_to_arrays({"opt_state": state._replace(head=old_head)})

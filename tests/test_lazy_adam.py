@@ -8,8 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from jax.flatten_util import ravel_pytree
 
-from train.lazy_adam import LazyAdam, gauss2, ravel, unravel_like
+from train.lazy_adam import LazyAdam, gauss2
 from train.sparse_adam import SparseAdam
 
 NUM_ROWS, WIDTH, BATCH = 300, 16, 10
@@ -403,12 +404,12 @@ def test_a_program_compiles_the_phases_its_episodes_reach():
     assert late == ("steady",)
 
 
-def test_ravel_and_unravel_are_inverse_in_leaf_order():
+def test_the_raveled_head_keeps_the_leaf_order_the_format_2_migration_assumes():
     tree = {"b": jnp.arange(3.0), "a": {"k": jnp.arange(6.0).reshape(2, 3) + 10}}
-    flat = ravel(tree)
+    flat, unravel = ravel_pytree(tree)
     # jax.tree.leaves order: dict keys sorted, so "a" (the [2, 3] leaf) comes first.
     np.testing.assert_array_equal(flat, [10, 11, 12, 13, 14, 15, 0, 1, 2])
-    back = unravel_like(tree, flat)
+    back = unravel(flat)
     assert jax.tree.all(jax.tree.map(lambda x, y: bool((x == y).all()), tree, back))
 
 

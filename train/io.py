@@ -196,7 +196,7 @@ def _from_format_2(arrays: dict[str, np.ndarray], template_leaves) -> dict[str, 
     """Format 2 to 3: the lazy Adam's head moments, once a tree, are one vector per agent.
 
     Format 3 keeps the Adam state of every leaf but the one-hot kernel raveled and
-    concatenated (``train.lazy_adam.ravel``: ``jax.tree.leaves`` order, the dict keys
+    concatenated (``jax.flatten_util.ravel_pytree``: ``jax.tree.leaves`` order, the dict keys
     sorted). A template leaf ``name`` of shape ``[..., P]`` that the file lacks is rebuilt
     from the file's entries ``name['a']['b']…`` in that order, each flattened past the
     leading axes; every other entry is read as it is.

@@ -36,8 +36,11 @@ any ``k``. The atoms past ``j = J`` (``(β1/√β2)^J < 1e-10``) are dropped.
   later catch-up reaches back into the bias-corrected steps.
 
 Every other parameter (the input bias and the output layer) gets ``optax.adam``, on
-one vector that :func:`ravel` concatenates from those leaves (its moments are stored so):
-the same arithmetic, and on this CPU about 3x faster than on the ``[500, 12]`` kernel.
+one vector that ``jax.flatten_util.ravel_pytree`` concatenates from those leaves (its
+moments are stored so): the same arithmetic, and on this CPU about 3x faster than on the
+``[500, 12]`` kernel. Why: XLA's CPU loops vectorise along the innermost axis, and the
+output kernel's is its 12 actions (``bench/layout_cost.py``); a reshape does not help (XLA
+moves it back), a concatenation is a real copy into the flat layout.
 
 **Branches under vmap.** The phase is a ``lax.switch`` on the step count. Under a
 vmap over seeds the state's count is a batched value and the switch would run every
@@ -55,6 +58,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.flatten_util import ravel_pytree
 
 from train.rows import sum_duplicate_rows
 
@@ -79,7 +83,7 @@ class RowState(NamedTuple):
 class LazyAdamState(NamedTuple):
     count: jax.Array  # [] int32 Adam steps applied (optax's count)
     rows: RowState
-    head: Any  # optax.adam state of every other leaf, raveled into one vector (see ravel)
+    head: Any  # optax.adam state of every other leaf, raveled into one vector (ravel_pytree)
 
 
 class Rows(NamedTuple):
@@ -138,7 +142,7 @@ class LazyAdam:
       bias_until: last step whose bias correction ``1 − β2^s`` is not 1 in float32.
     """
 
-    #: Step the head on one raveled vector (:func:`ravel`); ``False`` keeps optax's tree of
+    #: Step the head on one raveled vector (``ravel_pytree``); ``False`` keeps optax's tree of
     #: leaves, the earlier layout (``bench/train_throughput.py``'s ``ours_tree_head``).
     ravel_head = True
 
@@ -191,7 +195,7 @@ class LazyAdam:
             jnp.zeros(kernel.shape[:1], jnp.int32),
         )
         head = _head_of(params)
-        head = self._head.init(ravel(head) if self.ravel_head else head)
+        head = self._head.init(ravel_pytree(head)[0] if self.ravel_head else head)
         return LazyAdamState(jnp.zeros((), jnp.int32), rows, head)
 
     def read(self, params, state: LazyAdamState, rows, phase_count=None, phase=None) -> Rows:
@@ -303,9 +307,9 @@ class LazyAdam:
         if not self.ravel_head:
             update, head_state = self._head.update(head_grads, head_state, head_params)
             return optax.apply_updates(head_params, update), head_state
-        flat_params = ravel(head_params)
-        update, head_state = self._head.update(ravel(head_grads), head_state, flat_params)
-        return unravel_like(head_params, optax.apply_updates(flat_params, update)), head_state
+        flat_params, unravel = ravel_pytree(head_params)
+        update, head_state = self._head.update(ravel_pytree(head_grads)[0], head_state, flat_params)
+        return unravel(optax.apply_updates(flat_params, update)), head_state
 
     def materialize(self, params, state: LazyAdamState, phase_count=None, phase=None):
         """Every row brought up to date: the parameters and moments dense Adam would hold."""
@@ -429,26 +433,6 @@ def _head_of(tree):
     inner = dict(tree["params"])
     inner["input"] = {k: v for k, v in inner["input"].items() if k != "kernel"}
     return dict(tree, params=inner)
-
-
-def ravel(tree) -> jax.Array:
-    """Every leaf of ``tree`` raveled and concatenated (in ``jax.tree.leaves`` order), ``[P]``.
-
-    Why: XLA's CPU loops vectorise along the innermost axis, and the output kernel's is
-    its 12 actions; optax's Adam on the ``[500, 12]`` leaf runs about 3x slower than on
-    the same numbers as one vector (``bench/layout_cost.py``). A plain reshape does not
-    help (XLA moves it back); a concatenation is a real copy into the flat layout.
-    """
-    return jnp.concatenate([jnp.ravel(x) for x in jax.tree.leaves(tree)])
-
-
-def unravel_like(tree, flat: jax.Array):
-    """Inverse of :func:`ravel`: ``flat [P]`` cut into the leaves of ``tree``'s shapes."""
-    leaves, treedef = jax.tree.flatten(tree)
-    ends = np.cumsum([x.size for x in leaves])
-    assert flat.shape == (int(ends[-1]),), (flat.shape, ends[-1])
-    parts = [flat[e - x.size : e].reshape(x.shape) for x, e in zip(leaves, ends, strict=True)]
-    return jax.tree.unflatten(treedef, parts)
 
 
 def _with_head(params, head):
