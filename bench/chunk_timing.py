@@ -20,19 +20,18 @@ def chunk_times(config, num_seeds: int, repeats: int, mesh=None) -> list[float]:
     ``config.chunk_episodes`` episodes per call; ``mesh`` shards the seeds
     (:func:`train.sharding.seed_mesh`). The first call compiles, warms up and fills
     the memory; then the Adam step count jumps to that of :func:`steady_episode`
-    (:func:`train.learner.with_adam_count`) and the timed calls play on from there.
+    (:func:`train.learner.continue_at`) and the timed calls play on from there.
     """
     import jax
 
     from train import driver, sharding
-    from train.learner import learn_count, seed_keys, with_adam_count
+    from train.learner import continue_at, seed_keys
 
     init_seeds, run_seeds = driver.compiled_chunk(config, mesh)
     carry = init_seeds(seed_keys(0, num_seeds))
     carry, _ = run_seeds(carry, 0)  # compile and warm up
     first = steady_episode(config)
-    count = int(learn_count(first * config.steps_per_episode, config.batch_size))
-    carry = sharding.place(with_adam_count(sharding.to_host(carry), count), mesh)
+    carry = sharding.place(continue_at(config, sharding.to_host(carry), first), mesh)
     carry, _ = run_seeds(carry, first)  # compile the steady program and warm up
     first += config.chunk_episodes
     jax.block_until_ready(carry)

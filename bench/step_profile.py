@@ -45,6 +45,7 @@ def make_stage_run(stage: str, steps: int):
     from train import replay
     from train.config import preset
     from train.learner import (
+        continue_at,
         epsilon,
         epsilon_greedy,
         learn_count,
@@ -54,7 +55,6 @@ def make_stage_run(stage: str, steps: int):
         make_optimizer,
         seed_keys,
         td_loss_of_q,
-        with_adam_count,
     )
     from train.network import q_from_input_rows
 
@@ -66,7 +66,7 @@ def make_stage_run(stage: str, steps: int):
     init, run_chunk = make_chunk(cfg)
     carry, _ = jax.jit(run_chunk, static_argnums=1)(init(seed_keys(0, 1)[0]), 1)  # rows current
     first = -(-(20_000 + cfg.batch_size - 1) // steps)  # past the bias-corrected phases
-    carry = with_adam_count(carry, int(learn_count(first * steps, cfg.batch_size)))
+    carry = continue_at(cfg, carry, first)
     num_agents, batch_size, phase = env.num_agents, cfg.batch_size, "steady"
     read = jax.vmap(lambda p, s, rows, c: opt.read(p, s, rows, c, phase), (0, 0, 0, None))
 
@@ -95,7 +95,7 @@ def make_stage_run(stage: str, steps: int):
         )
         unused = [reward]
         if level >= 2:
-            memory = replay.add(memory, transition)
+            memory = replay.add(memory, transition, step_number % cfg.buffer_size)  # as trained
         if level >= 3:
             batch = replay.sample(memory, k_sample, batch_size)
             unused = [batch.reward, batch.next_obs]

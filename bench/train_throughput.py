@@ -71,7 +71,7 @@ def prepare_variant(variant: str, seeds: int, episode_length: int):
     from chunk_timing import steady_episode
 
     from train.config import preset
-    from train.learner import learn_count, make_chunk, seed_keys, steady_chunk, with_adam_count
+    from train.learner import continue_at, make_chunk, seed_keys, steady_chunk
 
     class DenseOneHotQNetwork(nn.Module):
         num_states: int
@@ -128,8 +128,7 @@ def prepare_variant(variant: str, seeds: int, episode_length: int):
 
     carry = jax.tree.map(jnp.copy, init_seeds(seed_keys(0, seeds)))  # distinct, donatable
     carry, _ = chunk(False)(carry, jnp.int32(0))  # fills the memory past one batch
-    count = int(learn_count(first * episode_length, cfg.batch_size))
-    carry = jax.tree.map(jnp.copy, with_adam_count(carry, count))
+    carry = jax.tree.map(jnp.copy, continue_at(cfg, carry, first))
     t0 = time.perf_counter()
     compiled = chunk(steady).lower(carry, jnp.int32(first)).compile()
     compile_s = time.perf_counter() - t0

@@ -215,10 +215,10 @@ def _quick_episode(optimizer: str, start_episode: int, perturbation: float = 0.0
     """One episode of the quick preset: episode 0, or a later one after episode 0.
 
     For a later episode the Adam step count jumps to the one that episode has in a real
-    run (``with_adam_count``). ``perturbation`` scales every parameter by
+    run (``continue_at``). ``perturbation`` scales every parameter by
     ``1 + perturbation`` before the measured episode.
     """
-    from train.learner import learn_count, seed_keys, with_adam_count
+    from train.learner import continue_at, seed_keys
 
     cfg, init, jitted = _compiled_quick(optimizer)
 
@@ -229,8 +229,7 @@ def _quick_episode(optimizer: str, start_episode: int, perturbation: float = 0.0
         if not perturbation:
             return _first_quick_episode(optimizer)
         return jitted(perturbed(init(seed_keys(0, 2))), 1, 0)
-    count = learn_count(start_episode * cfg.steps_per_episode, cfg.batch_size)
-    carry = with_adam_count(_first_quick_episode(optimizer)[0], int(count))
+    carry = continue_at(cfg, _first_quick_episode(optimizer)[0], start_episode)
     return jitted(perturbed(carry), 1, start_episode)
 
 

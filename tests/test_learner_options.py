@@ -11,13 +11,12 @@ import jaxuav
 from train import replay
 from train.config import DQNConfig, preset
 from train.learner import (
-    learn_count,
+    continue_at,
     make_chunk,
     make_env,
     steady_chunk,
     td_loss_of_q,
     td_target,
-    with_adam_count,
 )
 
 
@@ -199,8 +198,7 @@ def test_options_in_the_lazy_row_path_match_dense_adam():
         carry, _ = jax.jit(lambda k, init=init, run=run: run(init(k), 1, 0, episodes=(0, 1)))(
             jax.random.key(1)
         )
-        count = learn_count(later * cfg.steps_per_episode, cfg.batch_size)
-        carry = with_adam_count(carry, int(count))
+        carry = continue_at(cfg, carry, later)
         steady = bool(steady_chunk(cfg, later))
         assert steady == (optimizer == "adam")
         measured = jax.jit(lambda c, run=run, steady=steady: run(c, 1, later, steady))

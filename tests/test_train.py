@@ -52,6 +52,68 @@ def test_replay_wraps_around_and_keeps_the_newest():
     np.testing.assert_array_equal(np.sort(memory.data.obs[1]), [12, 13, 14])
 
 
+def test_replay_writes_the_same_with_an_unbatched_slot_under_a_vmap():
+    def fill(slot_given):
+        def run(offset):
+            memory = replay.init(example(), capacity=3)
+            for t in range(5):
+                tr = example().replace(obs=jnp.array([t, 10 + t], jnp.int32) + offset)
+                memory = replay.add(memory, tr, t % 3 if slot_given else None)
+            return memory
+
+        return jax.vmap(run)(jnp.arange(2) * 100)  # two "seeds", the slot unbatched
+
+    by_slot, by_mask = fill(True), fill(False)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool((a == b).all()), by_slot, by_mask))
+    np.testing.assert_array_equal(by_slot.data.obs[1, 0], [103, 104, 102])
+
+
+@pytest.mark.parametrize("first_slot", [0, 5, 47])
+def test_a_memory_started_at_any_slot_samples_what_was_written(first_slot):
+    # A chunk may start on an empty memory at any step number, so the trainer's first
+    # slot is step_number % capacity; the sampler must read those slots, not 0 … size−1.
+    memory = replay.init(example(), capacity=50)
+    for t in range(12):
+        tr = example().replace(obs=jnp.array([t, 100 + t], jnp.int32))
+        memory = replay.add(memory, tr, (first_slot + t) % 50)
+    assert int(memory.size) == 12 and int(memory.position) == (first_slot + 12) % 50
+    batch = replay.sample(memory, jax.random.key(0), 2000)
+    assert set(np.unique(batch.obs[0])) == set(range(12))
+    assert set(np.unique(batch.obs[1])) == set(range(100, 112))
+    joint = replay.sample(memory, jax.random.key(1), 2000, joint=True)
+    np.testing.assert_array_equal(joint.obs[1], joint.obs[0] + 100)
+
+
+def test_a_memory_from_slot_0_samples_the_same_with_or_without_the_slot():
+    # Bit-identity of every run from its first step: same draws, same transitions.
+    def filled(slot_given):
+        memory = replay.init(example(), capacity=50)
+        for t in range(70):
+            tr = example().replace(obs=jnp.array([t, 100 + t], jnp.int32))
+            memory = replay.add(memory, tr, t % 50 if slot_given else None)
+            if t in (11, 69):
+                yield replay.sample(memory, jax.random.key(t), 64).obs
+
+    for by_slot, by_mask in zip(filled(True), filled(False), strict=True):
+        np.testing.assert_array_equal(by_slot, by_mask)
+
+
+@pytest.mark.parametrize("capacity, written", [(50, 12), (50, 70)])
+def test_a_memory_moved_to_another_slot_keeps_its_transitions_in_order(capacity, written):
+    memory = replay.init(example(), capacity)
+    for t in range(written):
+        memory = replay.add(memory, example().replace(obs=jnp.array([t, 100 + t], jnp.int32)))
+    moved = replay.moved_to(memory, 31)
+    assert int(moved.position) == 31 and int(moved.size) == int(memory.size)
+    newest = [(int(p) - 1 - i) % capacity for p in (memory.position, 31) for i in range(5)]
+    np.testing.assert_array_equal(moved.data.obs[:, newest[5:]], memory.data.obs[:, newest[:5]])
+    if written < capacity:  # what the sampler reads before a full memory is unchanged
+        key = jax.random.key(3)
+        np.testing.assert_array_equal(
+            replay.sample(moved, key, 64).obs, replay.sample(memory, key, 64).obs
+        )
+
+
 def test_the_trainer_writes_at_the_memory_position():
     # One write per environment step from step 0: the ring's position after a run that
     # wrapped it is the step count modulo the capacity.

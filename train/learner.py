@@ -283,7 +283,10 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
         key_env, carry.env_state, action, learner.env_params
     )
     stored = transition(learner, carry, action, reward, terminated, truncated, info)
-    carry = carry.replace(memory=replay.add(carry.memory, stored))
+    # The slot as a value not batched over seeds (step_number is unbatched, see
+    # run_episode): a write of one slot in place of a select over the whole memory.
+    slot = step_number % config.buffer_size
+    carry = carry.replace(memory=replay.add(carry.memory, stored, slot))
     # Once the memory holds a batch every step learns (learn gates the first steps).
     # In the steady phase the memory is long full: a static True compiles no gate.
     can_learn = True if phase == "steady" else replay.can_sample(carry.memory, config.batch_size)
@@ -515,11 +518,27 @@ def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Ar
 def with_adam_count(carry: Carry, count: int) -> Carry:
     """``carry`` with every Adam step count set to ``count``, moments and weights kept.
 
-    For benchmarks and tests that measure a later phase of the lazy optimiser without
-    running the steps before it: call it on a carry returned by a chunk (every lazy row
-    is current then), and continue at an episode whose :func:`learn_count` is ``count``.
+    To play on at a later episode use :func:`continue_at`, which also turns the replay
+    ring to that episode's write slot; this alone is for a learning step at ``count``.
     """
     return carry.replace(opt_state=optimizers.with_adam_count(carry.opt_state, count))
+
+
+def continue_at(config: DQNConfig, carry: Carry, episode: int) -> Carry:
+    """``carry`` made ready to play on at ``episode`` instead of where it stopped.
+
+    For benchmarks and tests of a later phase of the lazy optimiser without the steps
+    before it: every Adam step count jumps to the one ``episode`` has in a real run
+    (:func:`with_adam_count`; call it on a carry returned by a chunk, whose lazy rows are
+    all current), and the replay ring turns so that its next write is the slot the
+    trainer writes at that episode's first step (its step number modulo the capacity).
+    """
+    step_number = episode * config.steps_per_episode
+    carry = with_adam_count(carry, int(learn_count(step_number, config.batch_size)))
+    move = replay.moved_to
+    for _ in range(carry.memory.position.ndim):  # a carry of one seed or of a batch of them
+        move = jax.vmap(move, (0, None))
+    return carry.replace(memory=move(carry.memory, step_number % config.buffer_size))
 
 
 def seed_keys(base_seed: int, num_seeds: int) -> jax.Array:

@@ -53,24 +53,52 @@ def init(example: Transition, capacity: int) -> ReplayState:
     return ReplayState(data=data, position=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
-def add(state: ReplayState, transition: Transition) -> ReplayState:
-    """Write one transition per agent at ``position``, overwriting the oldest when full."""
+def add(state: ReplayState, transition: Transition, slot=None) -> ReplayState:
+    """Write one transition per agent, overwriting the oldest when full.
+
+    Without ``slot`` the write goes to ``position`` as a masked select over the whole
+    memory: a slot index batched over seeds would make ``.at[].set`` a batched scatter.
+    The select costs ``capacity × transition size`` per step, little for the paper's
+    1000 one-hot indices and most of the step for 10 000 feature vectors. ``slot`` is
+    the write slot as a value that is not batched under a vmap over seeds (the trainer
+    passes its step number modulo the capacity): the write is then an update of one
+    slot in place, and ``position`` follows it. The ring's valid slots are the ``size``
+    slots before ``position`` (:func:`_slots`), so a memory that starts empty at any
+    step is read where it was written.
+    """
     chex.assert_trees_all_equal_dtypes(transition, jax.tree.map(lambda x: x[:, 0], state.data))
     capacity = state.data.reward.shape[1]
-    # A masked select rather than .at[].set: under a vmap over seeds the latter is a
-    # batched scatter, which XLA lowers to more ops inside the training scan.
-    hit = jnp.arange(capacity) == state.position
+    if slot is None:
+        slot = state.position
+        hit = jnp.arange(capacity) == slot
 
-    def write(buf, x):
-        mask = hit.reshape((1, capacity) + (1,) * (buf.ndim - 2))
-        return jnp.where(mask, x[:, None], buf)
+        def write(buf, x):
+            mask = hit.reshape((1, capacity) + (1,) * (buf.ndim - 2))
+            return jnp.where(mask, x[:, None], buf)
+    else:
+
+        def write(buf, x):
+            return jax.lax.dynamic_update_index_in_dim(buf, x, slot, axis=1)
 
     data = jax.tree.map(write, state.data, transition)
     return ReplayState(
         data=data,
-        position=(state.position + 1) % capacity,
+        position=(jnp.asarray(slot, jnp.int32) + 1) % capacity,
         size=jnp.minimum(state.size + 1, capacity),
     )
+
+
+def moved_to(state: ReplayState, position) -> ReplayState:
+    """The same memory with its ring turned so that the next write goes to ``position``.
+
+    The valid slots keep their order and end just before ``position``; what
+    :func:`sample` reads before a full memory is unchanged. For a carry that continues
+    at another step number than the one it stopped at (``train.learner.continue_at``):
+    the trainer writes at its step number modulo the capacity.
+    """
+    shift = (jnp.asarray(position, jnp.int32) - state.position) % state.data.reward.shape[1]
+    data = jax.tree.map(lambda buf: jnp.roll(buf, shift, axis=1), state.data)
+    return state.replace(data=data, position=jnp.asarray(position, jnp.int32))
 
 
 def can_sample(state: ReplayState, batch_size: int) -> jax.Array:
@@ -79,13 +107,20 @@ def can_sample(state: ReplayState, batch_size: int) -> jax.Array:
 
 
 def _slots(state: ReplayState, key: jax.Array, batch_size: int, joint: bool) -> jax.Array:
-    """Start slots ``[num_agents, batch_size]``: per agent, or one draw shared by all."""
+    """Start slots ``[num_agents, batch_size]``: per agent, or one draw shared by all.
+
+    Uniform over the ``size`` valid slots, which end at ``position``. A memory filled
+    from slot 0 (every memory written without ``add``'s ``slot``, and every run from its
+    first step) has them at ``0 … size − 1``, and the draw is that index itself.
+    """
     num_agents = state.data.reward.shape[0]
+    capacity = state.data.reward.shape[1]
     high = jnp.maximum(state.size, 1)
-    if joint:
-        idx = jax.random.randint(key, (batch_size,), 0, high)
-        return jnp.broadcast_to(idx, (num_agents, batch_size))
-    return jax.random.randint(key, (num_agents, batch_size), 0, high)
+    shape = (batch_size,) if joint else (num_agents, batch_size)
+    idx = jax.random.randint(key, shape, 0, high)
+    start = jnp.where(state.size < capacity, (state.position - state.size) % capacity, 0)
+    idx = (start + idx) % capacity
+    return jnp.broadcast_to(idx, (num_agents, batch_size))
 
 
 def sample(state: ReplayState, key: jax.Array, batch_size: int, joint: bool = False) -> Transition:
