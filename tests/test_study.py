@@ -141,3 +141,37 @@ def test_a_stopped_study_keeps_the_runs_it_finished(tmp_path, monkeypatch):
     assert json.loads(partial.read_text()) == [
         {"rows": [{"variant": "features"}], "record": {"variant": "features"}}
     ]
+
+
+def test_a_command_line_run_is_measured_as_the_run_it_plans(tmp_path, capsys):
+    from train import dqn
+    from train.evaluate import evaluate
+
+    run_dir = tmp_path / "cli"
+    dqn.main(
+        ["--preset", "tuned", "--learner", "vdn", "--users-seed", "11", "--seeds", "2"]
+        + ["--seed", "1000", "--episodes", "2", "--chunk-episodes", "2", "--episode-length"]
+        + ["20", "--devices", "1", "--no-plot", "--no-progress", "--no-reference"]
+        + ["--out", str(tmp_path), "--name", "cli"]
+    )
+    plan = ["--parts", "panel", "--panel", "paper_drop_11", "--panel-variants", "tuned_vdn"]
+    plan += ["--episodes", "2", "--episode-length", "20", "--seeds", "2", "--no-plot"]
+    out = study.main(
+        [*plan, "--seed", "1000", "--from-run", str(run_dir), "--out", str(tmp_path)]
+        + ["--name", "m"]
+    )
+    (record,) = out["runs"]
+    assert record["trained_by"].endswith(str(run_dir))
+    greedy = np.asarray(evaluate(run_dir)["final_reward_per_step_per_seed"])
+    np.testing.assert_allclose(
+        record["greedy_final_fraction_per_seed"], greedy / record["reference_per_step"]
+    )
+    team = np.load(run_dir / "metrics.npz")["team_reward"] / 20
+    np.testing.assert_allclose(
+        record["curve_fraction_mean"], (team / record["reference_per_step"]).mean(axis=0)
+    )
+    for bad in (["--seed", "0"], ["--seed", "1000", "--panel-variants", "tuned"]):
+        with pytest.raises(SystemExit) as exit_info:  # not the run's seeds, not its config
+            study.main([*plan, *bad, "--from-run", str(run_dir), "--out", str(tmp_path)])
+        assert exit_info.value.code == 2 and "--from-run" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cli", "m"]  # nothing else written

@@ -31,7 +31,10 @@ measure). Outputs: ``study.csv``
     python -m train.study --seeds 8 --workers 2 --out results --name study
 
 ``--workers 2`` deals the runs to two processes with one XLA thread each, one per
-core of a 2-core CPU; each run's wall time is then that of one core.
+core of a 2-core CPU; each run's wall time is then that of one core. ``--from-run RUN``
+measures a finished ``python -m train.dqn`` run of the one run the other flags plan
+(same config and seeds) instead of training it: the command line puts a worker on each
+core for one run's seeds.
 """
 
 from __future__ import annotations
@@ -51,10 +54,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from train import io, rundir, signals
+from train import driver, io, rundir, signals
 from train.config import DQNConfig, check_seeds, preset
 from train.errors import fail, file_errors_as_one_line
-from train.evaluate import EVALUATION_SEED, rollout
+from train.evaluate import EVALUATION_SEED, load_params, rollout
 from train.learner import make_env, make_train, seed_keys
 from train.references import reference_values
 
@@ -263,22 +266,70 @@ def train_run(run: Run, num_seeds: int, base_seed: int) -> dict:
     carry, metrics = jax.jit(jax.vmap(make_train(config)))(seed_keys(base_seed, num_seeds))
     jax.block_until_ready(carry)
     wall_s = time.perf_counter() - start
-    env, env_params = make_env(config)  # the configuration's own start points
+    return greedy_play(config, carry.params, metrics["team_reward"], wall_s)
+
+
+def greedy_play(config: DQNConfig, params, team_reward, wall_s: float) -> dict:
+    """Every seed's greedy episode from the configuration's own start points.
+
+    ``params`` and ``team_reward [seeds, episodes]`` (each episode's summed team reward)
+    have the seeds on their leading axis.
+    """
+    env, env_params = make_env(config)
+    num_seeds = np.shape(team_reward)[0]
     play_keys = jax.random.split(jax.random.key(EVALUATION_SEED), num_seeds)
     play = jax.vmap(lambda p, k: rollout(config, env, env_params, p, k)[0])
-    team = np.asarray(jax.jit(play)(carry.params, play_keys))
+    team = np.asarray(jax.jit(play)(params, play_keys))
     return {
-        "curve_per_step": np.asarray(metrics["team_reward"]) / config.steps_per_episode,
+        "curve_per_step": np.asarray(team_reward) / config.steps_per_episode,
         "greedy_final_per_step": team[:, -1],
         "greedy_episode_per_step": team.mean(axis=1),
         "wall_s": wall_s,
     }
 
 
+def check_saved_run(run: Run, run_dir: Path, num_seeds: int, base_seed: int) -> None:
+    """``ValueError`` unless ``run_dir`` is a finished run of ``run``'s config and seeds."""
+    config, manifest = driver.load_run(Path(run_dir))
+    wanted = {"finished": True, "num_seeds": num_seeds, "base_seed": base_seed}
+    for key, value in wanted.items():
+        if manifest.get(key) != value:
+            got = manifest.get(key)
+            raise ValueError(f"--from-run {run_dir}: its manifest has {key}={got!r}, not {value!r}")
+    if config != run.config:
+        raise ValueError(
+            f"--from-run {run_dir} was not trained with {run.variant} on {run.configuration}: "
+            "allowed a run of exactly that config"
+        )
+
+
+def saved_run_result(run: Run, run_dir: Path, num_seeds: int, base_seed: int) -> dict:
+    """:func:`train_run`'s result for ``run`` trained by ``python -m train.dqn`` instead.
+
+    The command line computes one seed per compiled call (``docs/benchmarks.md``), so its
+    numbers are not those of this study's one program for all seeds, but they are the
+    same at every placement. ``ValueError`` unless the saved run is finished and has
+    exactly ``run``'s config, ``num_seeds`` seeds and base seed ``base_seed``.
+    """
+    check_saved_run(run, run_dir, num_seeds, base_seed)
+    config, _, params = load_params(run_dir)
+    metrics = io.load_npz(Path(run_dir) / "metrics.npz")
+    summary = Path(run_dir) / "summary.json"
+    wall_s = io.load_json(summary).get("wall_s", math.nan) if summary.exists() else math.nan
+    return greedy_play(config, params, metrics["team_reward"], wall_s)
+
+
 def measure(run: Run, args, cache: dict) -> tuple[list[dict], dict]:
-    """Train and evaluate one run: its CSV rows (one per seed) and its JSON record."""
+    """Train and evaluate one run: its CSV rows (one per seed) and its JSON record.
+
+    With ``--from-run`` the run is not trained here but read from that directory
+    (:func:`saved_run_result`).
+    """
     reference, value, relaxed = reference_of(run.config, cache)
-    result = train_run(run, args.seeds, args.seed)
+    if getattr(args, "from_run", None) is not None:
+        result = saved_run_result(run, args.from_run, args.seeds, args.seed)
+    else:
+        result = train_run(run, args.seeds, args.seed)
     curve = result["curve_per_step"] / value
     window = min(50, curve.shape[1])
     greedy = result["greedy_final_per_step"] / value
@@ -321,6 +372,8 @@ def measure(run: Run, args, cache: dict) -> tuple[list[dict], dict]:
         "curve_fraction_min": curve.min(axis=0).tolist(),
         "curve_fraction_max": curve.max(axis=0).tolist(),
     }
+    if getattr(args, "from_run", None) is not None:
+        record["trained_by"] = f"python -m train.dqn, run directory {args.from_run}"
     print(
         f"{run.part} {run.configuration} {run.variant}: greedy "
         f"mean {100 * greedy.mean():.1f} %, worst {100 * greedy.min():.1f} % of {reference} "
@@ -465,9 +518,26 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="processes, each with one XLA thread (2 on a 2-core CPU: one per core)",
     )
+    p.add_argument(
+        "--from-run",
+        type=Path,
+        help="measure this finished `python -m train.dqn` run as the one run the other flags "
+        "plan, instead of training it (same config, --seeds and --seed)",
+    )
     p.add_argument("--worker-index", type=int, help=argparse.SUPPRESS)
     p.add_argument("--partial", type=Path, help=argparse.SUPPRESS)
     return p
+
+
+def check_from_run(runs: list[Run], args) -> None:
+    """``ValueError`` unless ``--from-run`` names a saved run of the one run planned."""
+    if len(runs) != 1 or args.workers != 1:
+        raise ValueError(
+            f"--from-run measures one run: the other flags plan {len(runs)} with "
+            f"--workers {args.workers}; allowed one run (one --parts, one entry, one "
+            "variant) and --workers 1"
+        )
+    check_saved_run(runs[0], args.from_run, args.seeds, args.seed)
 
 
 def main(argv=None) -> dict:
@@ -485,9 +555,11 @@ def main(argv=None) -> dict:
         if value is not None and value < 1:
             fail(f"{name}={value} is out of range: allowed an integer >= 1")
     try:
-        plan(args)  # every configuration is validated before any work
+        runs = plan(args)  # every configuration is validated before any work
+        if args.from_run is not None:
+            check_from_run(runs, args)
         rundir.check(args.out, args.name, rundir.STUDY, args.overwrite)
-    except ValueError as err:
+    except ValueError as err:  # io.RunFileError included
         fail(f"{err}")
     with file_errors_as_one_line():
         return run_study(args)
