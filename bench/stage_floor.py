@@ -50,6 +50,8 @@ import jax.numpy as jnp
 import numpy as np
 from step_profile import STAGES, make_stage_run
 
+from train.lazy_adam import adam_step
+from train.rows import sum_duplicate_rows
 from train.threefry import unroll_on_cpu
 
 unroll_on_cpu()  # the trainer's lowering of the random draws (train/threefry.py)
@@ -102,10 +104,8 @@ def init_carry(key, kernel_axes: str = "akh"):
 
 
 def adam(param, grad, mu, nu, count):
-    mu = (1 - B1) * grad + B1 * mu
-    nu = (1 - B2) * grad * grad + B2 * nu
-    mu_hat, nu_hat = mu / (1 - B1**count), nu / (1 - B2**count)
-    return param - LR * mu_hat / (jnp.sqrt(nu_hat) + EPS), mu, nu
+    """The project's Adam arithmetic (:func:`train.lazy_adam.adam_step`) at the floors' rates."""
+    return adam_step(param, grad, mu, nu, count, LR, B1, B2, EPS)
 
 
 def q_of(head, hidden, kernel_axes: str = "akh"):
@@ -146,10 +146,7 @@ def td_grads(c, x, kernel_axes: str = "akh"):
 def rows_adam(c, rows, current, d_rows, count):
     """Duplicate rows summed, Adam on the rows, the three tables and the step table written."""
 
-    same = (rows[:, :, None] == rows[:, None, :])[..., None]  # [A, B, B, 1]
-    summed = jnp.zeros_like(d_rows)
-    for b in range(BATCH):
-        summed = summed + jnp.where(same[:, :, b], d_rows[:, b][:, None], 0.0)
+    summed = jax.vmap(sum_duplicate_rows)(rows, d_rows)
     mu, nu = gather(c["mu"], rows), gather(c["nu"], rows)
     new = adam(current, summed, mu, nu, count)
 
@@ -206,13 +203,12 @@ def make_floor(floor: str, steps: int, kernel_axes: str = "akh"):
             # are shifted by the actions: two small integer ops.
             x = x | {"rows": (x["rows"] + action[:, None]) % STATES}
             sink = sink + action[0]
-        if level >= 3 and level < 4:
-            loss, *_ = td_grads(c, x, kernel_axes)
-            sink = sink + loss
-        if level >= 4:
+        if level >= 3:  # at the forward floor XLA drops the unused backward pass
             loss, current, d_rows, head_grads = td_grads(c, x, kernel_axes)
-            if level < 5:
-                sink = sink + loss + jnp.sum(d_rows) + sum(map(jnp.sum, head_grads.values()))
+        if level == 3:
+            sink = sink + loss
+        if level == 4:
+            sink = sink + loss + jnp.sum(d_rows) + sum(map(jnp.sum, head_grads.values()))
         if level >= 5:
             c = rows_adam(c, x["rows"], current, d_rows, count)
             if level < 6:

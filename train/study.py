@@ -326,7 +326,7 @@ def measure(run: Run, args, cache: dict) -> tuple[list[dict], dict]:
     (:func:`saved_run_result`).
     """
     reference, value, relaxed = reference_of(run.config, cache)
-    if getattr(args, "from_run", None) is not None:
+    if args.from_run is not None:
         result = saved_run_result(run, args.from_run, args.seeds, args.seed)
     else:
         result = train_run(run, args.seeds, args.seed)
@@ -372,7 +372,7 @@ def measure(run: Run, args, cache: dict) -> tuple[list[dict], dict]:
         "curve_fraction_min": curve.min(axis=0).tolist(),
         "curve_fraction_max": curve.max(axis=0).tolist(),
     }
-    if getattr(args, "from_run", None) is not None:
+    if args.from_run is not None:
         record["trained_by"] = f"python -m train.dqn, run directory {args.from_run}"
     print(
         f"{run.part} {run.configuration} {run.variant}: greedy "
