@@ -7,12 +7,13 @@ over a second named) and when each chunk ended (from process 0's progress bar):
 
 * ``seeds1_one_thread``: ``--seeds 1`` under ``PJRT_NPROC=1`` (the reference);
 * ``seedsS_default``: ``--seeds S`` with the default placement (one single-threaded
-  CPU device per core, :func:`train.sharding.use_cores`);
+  worker process per core, :mod:`train.workers`);
 * ``seedsS_one_device``: ``--seeds S --devices 1`` with XLA's default thread pool (how
   ``train.dqn`` ran before it used the cores by default).
 
     python bench/cores_throughput.py                  # paper preset, 100 episodes, S = 2
     python bench/cores_throughput.py --seeds 8 --episodes 50
+    python bench/cores_throughput.py --skip-one-device --repeats 2   # best of 2, interleaved
 """
 
 from __future__ import annotations
@@ -73,6 +74,12 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--chunk-episodes", type=int, default=50)
     p.add_argument("--skip-one-device", action="store_true")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="run the settings this many times, interleaved; each row is the fastest run",
+    )
     args = p.parse_args(argv)
     steps = 2000 * args.episodes
     settings = [
@@ -81,11 +88,21 @@ def main(argv=None) -> dict:
     ]
     if not args.skip_one_device:
         settings.append((f"seeds{args.seeds}_one_device", args.seeds, {}, ["--devices", "1"]))
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats {args.repeats} is out of range: allowed an integer >= 1")
+    runs = {name: [] for name, *_ in settings}
+    # Interleaved (one of each setting, then again), so that a slow spell of a shared
+    # machine falls on every setting rather than on one.
+    for _ in range(args.repeats):
+        for name, seeds, extra_env, flags in settings:
+            runs[name].append(
+                timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags)
+            )
     rows = []
-    for name, seeds, extra_env, flags in settings:
-        timed = timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags)
-        row = {"setting": name, "seeds": seeds, "steps_per_s": seeds * steps / timed["wall_s"]}
-        rows.append({**row, **timed})
+    for name, seeds, _, _ in settings:
+        fastest = min(runs[name], key=lambda timed: timed["wall_s"])
+        row = {"setting": name, "seeds": seeds, "steps_per_s": seeds * steps / fastest["wall_s"]}
+        rows.append({**row, **fastest, "wall_s_every_run": [t["wall_s"] for t in runs[name]]})
     for row in rows:
         row["ratio_vs_seeds1_one_thread"] = row["steps_per_s"] / rows[0]["steps_per_s"]
     import jax
@@ -96,6 +113,7 @@ def main(argv=None) -> dict:
         f"{args.episodes} --chunk-episodes {args.chunk_episodes} --no-reference --no-plot",
         "cores": len(os.sched_getaffinity(0)),
         "jax": jax.__version__,
+        "repeats": args.repeats,
         "results": rows,
     }
     print(json.dumps(report, indent=2))

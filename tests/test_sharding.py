@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from train import dqn as cli
-from train import sharding
+from train import sharding, workers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,8 +99,8 @@ def test_two_processes_and_the_default_placement_give_one_processs_numbers(tmp_p
     # The default placement is a single-threaded worker per core: on two cores or more it
     # is two jax.distributed processes, each the same command with --process-id k, so it
     # tests the multi-process path itself. On one core the processes are started by hand.
-    workers = min(sharding.cores(), 2)
-    placed = "default" if workers == 2 else "multi"
+    num_workers = min(workers.cores(), 2)
+    placed = "default" if num_workers == 2 else "multi"
     if placed == "multi":
         address = f"127.0.0.1:{_free_port()}"
         procs = [
@@ -178,13 +178,13 @@ def test_cli_refuses_partial_process_flags(tmp_path, capsys):
 
 
 def test_worker_count_is_the_largest_divisor_of_the_seeds_that_fits_the_cores():
-    assert sharding.worker_count(2, 2) == 2
-    assert sharding.worker_count(8, 2) == 2
-    assert sharding.worker_count(3, 2) == 1
-    assert sharding.worker_count(6, 4) == 3
-    assert sharding.worker_count(1, 16) == 1
+    assert workers.worker_count(2, 2) == 2
+    assert workers.worker_count(8, 2) == 2
+    assert workers.worker_count(3, 2) == 1
+    assert workers.worker_count(6, 4) == 3
+    assert workers.worker_count(1, 16) == 1
     with pytest.raises(ValueError, match="num_seeds"):
-        sharding.worker_count(0, 2)
+        workers.worker_count(0, 2)
 
 
 def test_per_device_hands_its_function_single_device_arrays():

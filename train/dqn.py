@@ -7,14 +7,20 @@ if __name__ == "__main__":  # before JAX starts any thread, so that every thread
     from train import signals as _signals
 
     _signals.install(lambda done: "stopped before the run started: nothing was written")
+    # The workers of the default placement start now, so that they import JAX while this
+    # process does (train.workers imports none); main checks the flags and stops them
+    # if the run is refused.
+    import sys as _sys
+
+    from train import workers as _workers
+
+    _EARLY_WORKERS = _workers.start(_sys.argv[1:], _workers.planned_seeds(_sys.argv[1:]))
+    if _EARLY_WORKERS is not None:
+        _signals.add_children(_EARLY_WORKERS.processes)
 
 import argparse
 import json
-import os
-import socket
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -22,7 +28,7 @@ import jax
 import numpy as np
 
 import jaxuav
-from train import driver, flags, io, rundir, sharding, signals
+from train import driver, flags, io, rundir, sharding, signals, workers
 from train.config import PRESETS, DQNConfig, check_seeds, preset
 from train.errors import fail, file_errors_as_one_line
 from train.learner import make_env
@@ -166,62 +172,39 @@ def summarise(run_dir: Path, metrics: dict, steps_per_episode: int, bench: dict)
     return summary
 
 
-def _default_placement(args, argv) -> list:
-    """With no placement flags on a CPU: one single-threaded worker process per core.
+def _default_placement(args, argv, early):
+    """The workers of the default placement (``train.workers``); ``None``: one process.
 
-    This process becomes process 0 of a ``jax.distributed`` run on 127.0.0.1 and starts
-    the others (the same command with ``--process-id k``); each computes its own seeds,
-    process 0 writes the run. The numbers are those of one process (tested). Returns the
-    started workers.
+    With no placement flags on a CPU, one single-threaded worker process per core: this
+    process becomes process 0 of a ``jax.distributed`` run on 127.0.0.1, the others
+    compute their own seeds, process 0 writes the run. The numbers are those of one
+    process (tested). ``early``: the workers the command started before it imported
+    JAX, kept if the flags agree with them and stopped otherwise.
     """
-    given = (args.devices, args.coordinator, args.num_processes, args.process_id)
-    if any(v is not None for v in given) or os.environ.get("JAX_PLATFORMS", "cpu") != "cpu":
-        return []
-    if _backend_started() or _accelerator_installed():  # in a JAX program, or not a CPU
-        return []
-    num_seeds = args.seeds
-    if args.resume is not None:
-        try:
-            manifest = io.load_json(Path(args.resume) / "manifest.json")
-        except (OSError, io.RunFileError):
-            return []  # load_run reports it
-        num_seeds = manifest.get("num_seeds") if isinstance(manifest, dict) else None
-    if not isinstance(num_seeds, int) or num_seeds < 1:
-        return []
-    if args.resume is None:
+    placed = (args.devices, args.coordinator, args.num_processes, args.process_id)
+    num_seeds = workers.seeds_to_place(args.seeds, args.resume, placed)
+    if num_seeds is not None and _backend_started():  # in a JAX program: one process
+        num_seeds = None
+    if num_seeds is not None and args.resume is None:
         try:  # the checks that need no JAX backend (it must start after the workers)
             check_seeds(args.seeds, args.seed)
             config_from_args(args)
             rundir.check(args.out, args.name or "new-run", rundir.RUN, args.overwrite)
         except ValueError:
-            return []  # main reports it, once
-    os.environ.setdefault("PJRT_NPROC", "1")
-    count = sharding.worker_count(num_seeds, sharding.cores())
-    if count == 1:
-        return []
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        address = f"127.0.0.1:{s.getsockname()[1]}"
-    args.coordinator, args.num_processes, args.process_id = address, count, 0
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    common = [sys.executable, "-m", "train.dqn", *argv, "--no-progress", "--no-plot"]
-    workers = []
-    for k in range(1, count):
-        log = tempfile.TemporaryFile(mode="w+")  # shown only if the worker fails
-        cmd = [*common, "--coordinator", address, "--num-processes", str(count)]
-        cmd += ["--process-id", str(k)]
-        process = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=log)
-        workers.append((process, log))
-    return workers
-
-
-def _accelerator_installed() -> bool:
-    """Whether a JAX GPU or TPU plugin is installed (then the default backend is not the CPU)."""
-    import importlib.metadata
-
-    names = (d.metadata["Name"] or "" for d in importlib.metadata.distributions())
-    prefixes = ("jax-cuda", "jax_cuda", "jax-rocm", "jax_rocm", "libtpu")
-    return any(n.lower().startswith(prefixes) for n in names)
+            num_seeds = None  # main reports it, once
+    count = 1 if num_seeds is None else workers.worker_count(num_seeds, workers.cores())
+    if early is not None and early.count != count:
+        early.stop()
+        early = None
+    placement = early if early is not None else workers.start(argv, num_seeds)
+    if placement is not None:
+        args.coordinator, args.num_processes, args.process_id = (
+            placement.address,
+            placement.count,
+            0,
+        )
+        signals.add_children(placement.processes)
+    return placement
 
 
 def _backend_started() -> bool:
@@ -232,34 +215,37 @@ def _backend_started() -> bool:
     return backends_are_initialized()
 
 
-def _finish(workers, succeeded: bool) -> None:
+def _finish(placement, succeeded: bool) -> None:
     """Wait for the workers of a run that succeeded; stop those of one that did not."""
-    if workers and succeeded:
-        jax.distributed.shutdown()  # the workers wait at its barrier before they exit
-    for process, log in workers:
-        if not succeeded:
-            process.terminate()
-        if process.wait() != 0 and succeeded:
+    if placement is None:
+        return
+    if not succeeded:
+        placement.stop()
+        return
+    jax.distributed.shutdown()  # the workers wait at its barrier before they exit
+    for process, log in zip(placement.processes, placement.logs, strict=True):
+        if process.wait() != 0:
             log.seek(0)
             sys.stderr.write(log.read()[-3000:])
+            placement.close()
             fail(f"worker process {process.args[-1]} exited with status {process.returncode}")
-        log.close()
+    placement.close()
 
 
 def main(argv=None) -> dict:
+    early = globals().get("_EARLY_WORKERS") if argv is None else None
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser().parse_args(argv)
-    t0 = time.perf_counter()
-    workers = _default_placement(args, argv)
-    signals.add_children(process for process, _ in workers)
-    succeeded = False
+    placement, succeeded = early, False
     try:
+        args = build_parser().parse_args(argv)
+        t0 = time.perf_counter()
+        placement = _default_placement(args, argv, early)
         with file_errors_as_one_line():
             summary = _main(args, given_flags(argv), t0)
         succeeded = True
         return summary
     finally:
-        _finish(workers, succeeded)
+        _finish(placement, succeeded)
 
 
 def check_resume_flags(args, given: set[str], config, manifest: dict) -> None:

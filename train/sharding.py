@@ -18,8 +18,6 @@ can write the one run directory.
 
 from __future__ import annotations
 
-import os
-
 import jax
 import numpy as np
 from jax.experimental import multihost_utils
@@ -49,25 +47,6 @@ def initialize(coordinator_address: str, num_processes: int, process_id: int) ->
             f"coordinator_address={coordinator_address!r} is out of range: allowed 'host:port'"
         )
     jax.distributed.initialize(coordinator_address, num_processes, process_id)
-
-
-def cores() -> int:
-    """CPU cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-
-
-def worker_count(num_seeds: int, num_cores: int) -> int:
-    """Single-threaded worker processes for a run: the largest divisor of ``num_seeds``
-    that is at most ``num_cores`` (every worker holds the same number of seeds).
-
-    A scan-compiled training step on a CPU is bound by per-op cost; XLA's thread pool
-    slows such loops down and several CPU devices in one process run one after another,
-    so one process per core, each with one XLA thread (``PJRT_NPROC=1``), is what uses
-    the cores (docs/benchmarks.md, "Both cores").
-    """
-    if num_seeds < 1 or num_cores < 1:
-        raise ValueError(f"num_seeds={num_seeds}, num_cores={num_cores}: allowed >= 1")
-    return max(d for d in range(1, min(num_cores, num_seeds) + 1) if num_seeds % d == 0)
 
 
 def seed_mesh(devices: str | int | None) -> Mesh | None:
