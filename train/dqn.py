@@ -196,14 +196,16 @@ def _default_placement(args, argv, early):
     if early is not None and early.count != count:
         early.stop()
         early = None
-    placement = early if early is not None else workers.start(argv, num_seeds)
+    placement = early
+    if placement is None:
+        placement = workers.start(argv, num_seeds)
+        signals.add_children([] if placement is None else placement.processes)
     if placement is not None:
         args.coordinator, args.num_processes, args.process_id = (
             placement.address,
             placement.count,
             0,
         )
-        signals.add_children(placement.processes)
     return placement
 
 
