@@ -34,6 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 COMPILED = re.compile(r"Finished XLA compilation of (.*) in ([0-9.]+) sec")
 #: The progress bar's line at a chunk's end, with the episodes done.
 CHUNK_END = re.compile(rb"\] (\d+)/\d+ episodes ")
+#: Process 0's first compilation of the run's init program: the run's start-up is over
+#: (interpreter, imports, the workers joining, the checks and the run directory).
+INIT_COMPILE = b"Compiling jit(init_from_key_data)"
 
 
 def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str]) -> dict:
@@ -41,6 +44,8 @@ def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: lis
 
     ``chunk_end_s``: seconds from the start of the command to the end of each chunk (as
     process 0's progress bar reports it), so the difference of two is one chunk's time.
+    ``start_up_s``: seconds to process 0's first compilation of the init program (read
+    when a block of its stderr arrives, so a little late).
     """
     env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
     env.update(extra_env, PYTHONPATH=str(ROOT), JAX_LOG_COMPILES="1")
@@ -50,12 +55,14 @@ def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: lis
         cmd += ["--no-plot", "--out", out, "--name", "run", *flags]
         start = time.perf_counter()
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        stderr, ends = b"", []
+        stderr, ends, started = b"", [], None
         while block := proc.stderr.read1(65536):
             now = time.perf_counter() - start
             for match in CHUNK_END.finditer(block):
                 ends.append((int(match[1]), now))
             stderr += block
+            if started is None and INIT_COMPILE in stderr:
+                started = now
         wall = time.perf_counter() - start
         if proc.wait() != 0:
             raise SystemExit(f"{' '.join(cmd)} failed:\n{stderr.decode()[-3000:]}")
@@ -65,6 +72,7 @@ def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: lis
         "xla_compile_s_process_0": sum(sec for _, sec in compiles),
         "xla_compile_s_over_1s": [[name, sec] for name, sec in compiles if sec > 1.0],
         "chunk_end_s": [[done, t] for done, t in ends],
+        "start_up_s": started,
     }
 
 
