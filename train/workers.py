@@ -55,7 +55,11 @@ class Placement:
         for process in self.processes:
             process.terminate()
         for process in self.processes:
-            process.wait()
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # it did not take SIGTERM: not left running
+                process.kill()
+                process.wait()
         self.close()
 
     def close(self) -> None:
