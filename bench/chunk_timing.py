@@ -32,7 +32,7 @@ def chunk_times(config, num_seeds: int, repeats: int, mesh=None) -> list[float]:
     carry, _ = run_seeds(carry, 0)  # compile and warm up
     first = steady_episode(config)
     carry = sharding.place(continue_at(config, sharding.to_host(carry), first), mesh)
-    carry, _ = run_seeds(carry, first)  # compile the steady program and warm up
+    carry, _ = run_seeds(carry, first)  # warm up in the steady phase
     first += config.chunk_episodes
     jax.block_until_ready(carry)
     times = []

@@ -393,11 +393,11 @@ def test_a_program_compiles_the_phases_its_episodes_reach():
 
     # 8 x 50 steps: Adam steps 0..391, all before the row-sparse phase (step 1000).
     assert phases("tiny", num_episodes=8, env_overrides={"episode_length": 50}) == ("dense",)
-    # 14 x 150 steps: dense, the episode across step 1000, then row-sparse.
+    # 14 x 150 steps: dense, then row-sparse from Adam step 1000 (in episode 6) on.
     tiny_long = phases("tiny", num_episodes=14, env_overrides={"episode_length": 150})
-    assert tiny_long == ("dense", "middle", None)
+    assert tiny_long == ("dense", "middle")
     # The paper's first episode (2000 steps) already crosses step 1000; it reaches the table.
-    assert phases("paper") == ("middle", "steady", None)
+    assert phases("paper") == ("dense", "middle", "steady")
     assert phases("tiny", optimizer="adam_dense") == (None,)  # one phase: no branches
     late = episode_phases(make_learner(preset("paper")), 20, 30)  # Adam steps past 39 991
     assert late == ("steady",)

@@ -22,7 +22,7 @@ import numpy as np
 
 from train import io, metrics_log, rundir, sharding, signals
 from train.config import DQNConfig, chunk_size
-from train.learner import make_chunk, seed_keys, steady_chunk
+from train.learner import make_chunk, seed_keys
 
 
 class Progress:
@@ -85,30 +85,21 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
         seeds_per_call = default_seeds_per_call()
     init, run = make_chunk(config)
     chunk = chunk_size(config)
-    # Every chunk of the run lies in these episodes, so the early program compiles only
-    # the optimiser phases they reach, beside the run-time branch (learner.run_chunk).
+    # Every chunk of the run lies in these episodes, so the program compiles only the
+    # optimiser phases they reach (learner.episode_phases).
     episodes = (0, config.num_episodes)
 
     def init_from_key_data(key_data):
         return init(jax.random.wrap_key_data(key_data))
 
     jitted_init = jax.jit(jax.vmap(init_from_key_data))
-    # The carry is donated: each chunk updates weights, moments and memories in place.
-    # Two programs, each compiled when first needed: the lazy optimiser's steady phase
-    # is compiled without its earlier phases' branches (see learner.steady_chunk).
-    compiled = {
-        steady: jax.jit(
-            jax.vmap(
-                lambda carry, first, steady=steady: run(carry, chunk, first, steady, episodes),
-                in_axes=(0, None),
-            ),
-            donate_argnums=0,
-        )
-        for steady in (False, True)
-    }
-
-    def jitted_run(carry, first):
-        return compiled[bool(steady_chunk(config, int(first)))](carry, first)
+    # One program for every chunk of the run; each episode plays each optimiser phase's
+    # steps in that phase's code (learner.run_episode). The carry is donated: each chunk
+    # updates weights, moments and memories in place.
+    jitted_run = jax.jit(
+        jax.vmap(lambda carry, first: run(carry, chunk, first, episodes=episodes), (0, None)),
+        donate_argnums=0,
+    )
 
     def init_seeds(keys):
         key_data = jax.random.key_data(keys)

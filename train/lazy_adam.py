@@ -212,6 +212,16 @@ class LazyAdam:
         """Whether every step from Adam step count ``count`` on is in the table phase."""
         return count >= self.bias_until + 2
 
+    def phase_starts(self) -> tuple:
+        """``((phase, first count), ...)``: the Adam step counts each phase's code is right for.
+
+        A phase's code is right from its count up to the next phase's. ``"middle"`` runs
+        the step at ``bias_until``, after which every row must be brought up to date
+        (:meth:`materialize` in that phase's code); the table then holds from
+        ``bias_until + 1`` on, where every row was just made current.
+        """
+        return (("dense", 0), ("middle", self.dense_until), ("steady", self.bias_until + 1))
+
     def span_phase(self, first_count, last_count):
         """Index into :data:`PHASES` of the steps with counts ``first_count … last_count``.
 
@@ -291,7 +301,9 @@ class LazyAdam:
             kernel, mu, nu, last = jax.lax.cond(c < self.dense_until, dense, sparse, None)
         params = _set(_with_head(params, head), KERNEL_PATH, kernel)
         state = LazyAdamState(count, RowState(mu, nu, last), head_state)
-        if phase is not None:  # a phase span never holds the crossing step (span_phase)
+        if phase is not None:
+            # The caller of a static phase brings every row up to date after the step at
+            # bias_until (phase_starts): a branch here would copy the kernel on every step.
             return params, state
         # Leaving the bias-corrected steps, bring every row up to date once, so that the
         # table (which assumes no bias correction) never reaches back into them. c is the

@@ -340,17 +340,32 @@ def record_shape(learner: Learner, carry: Carry, phase) -> dict:
     return jax.eval_shape(step, carry, jnp.int32(0))[1]
 
 
-def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase, record: dict):
+def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phases, record: dict):
     """One episode: its steps, its metrics and, on a sync episode, the target copy.
 
-    ``record``: :func:`record_shape`, the shapes of the metric sums.
+    ``phases`` (static): the optimiser phases compiled, in the order of
+    ``optimizer.phase_starts()``; every step of the episode must lie in one of them
+    (:func:`episode_phases`), and plays in that phase's code. ``record``:
+    :func:`record_shape`, the shapes of the metric sums.
     """
     config = learner.config
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record)
     length = config.steps_per_episode
-    step_numbers = episode_number * length + jnp.arange(length, dtype=jnp.int32)
-    body = functools.partial(accumulate, learner, phase=phase)
-    (carry, sums), _ = jax.lax.scan(body, (carry, zeros), step_numbers)
+    first_step = episode_number * length
+
+    if len(learner.optimizer.phases) == 1:  # one code for every step
+        step_numbers = first_step + jnp.arange(length, dtype=jnp.int32)
+        body = functools.partial(accumulate, learner, phase=phases[0])
+        (carry, sums), _ = jax.lax.scan(body, (carry, zeros), step_numbers)
+    else:
+        # The phases' loops are a branch of a cond that always takes it (as they were
+        # when each episode ran in a branch of its phase). Outside a branch
+        # XLA compiles the network's dots for one seed (a vmapped axis of size 1, which it
+        # drops) through another kernel than for several, and the last bits differ; inside
+        # one, a seed trained alone (the driver's one seed per call) and a seed of a batch
+        # (make_train under vmap) agree bit for bit.
+        play = functools.partial(_phase_segments, learner, first_step=first_step, phases=phases)
+        carry, sums = jax.lax.cond(episode_number >= 0, play, lambda loop: loop, (carry, zeros))
     learned = sums.pop("learned")
     sums["loss"] = sums["loss"] / jnp.maximum(learned, 1.0)
     sums["epsilon"] = epsilon(config, carry.global_step - 1)
@@ -360,54 +375,72 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
         # sync episodes instead of a select over all weights every episode.
         sync = (episode_number + 1) % config.target_update_every == 0
         count_after = learn_count((episode_number + 1) * length, config.batch_size)
-        carry = sync_if(learner, sync, carry, count_after, phase)
+        sync_phase = phases[0] if len(phases) == 1 else None
+        carry = sync_if(learner, sync, carry, count_after, sync_phase)
     return carry.replace(episode=carry.episode + 1), sums
 
 
-def episode_phases(learner: Learner, first_episode: int, end_episode: int) -> tuple:
-    """The optimiser phases (of ``optimizer.phases``) that episodes ``[first, end)`` run in.
+def phase_first_steps(learner: Learner) -> tuple:
+    """``((phase, first step number), ...)``: the step numbers each optimiser phase starts at.
 
-    Static. A program that will only ever play these episodes needs only their branches
-    (and the run-time one, see :func:`run_chunk`): a short run inside the lazy optimiser's
-    dense phase compiles two of the four.
+    From ``optimizer.phase_starts()`` through :func:`learn_count` (Python ints).
     """
-    config, optimizer = learner.config, learner.optimizer
-    numbers = np.arange(first_episode, max(end_episode, first_episode + 1))
-    length = config.steps_per_episode
-    with jax.ensure_compile_time_eval():  # concrete even while a program is traced
-        spans = optimizer.span_phase(
-            learn_count(numbers * length, config.batch_size),
-            learn_count((numbers + 1) * length, config.batch_size),
-        )
-        spans = np.unique(np.asarray(spans))
-    return tuple(optimizer.phases[i] for i in spans)
+    lag = learner.config.batch_size - 1
+    return tuple(
+        (phase, count + lag if count > 0 else 0)
+        for phase, count in learner.optimizer.phase_starts()
+    )
 
 
-def _episode_body(learner: Learner, phases: tuple, record: dict):
-    """``body(carry, number)`` playing episode ``number`` in the code of its phase."""
-    config, optimizer = learner.config, learner.optimizer
-    if len(phases) == 1:
-        return functools.partial(run_episode, learner, phase=phases[0], record=record)
-    # Positions in ``phases`` of the optimiser's phase indices (the identity for all of
-    # them). A phase left out is never computed for the episodes promised; were it, the
-    # run-time branch (None), which is right in every phase, would play the episode.
-    fallback = phases.index(None) if None in phases else 0
-    position = [phases.index(p) if p in phases else fallback for p in optimizer.phases]
-    branches = [functools.partial(run_episode, learner, phase=p, record=record) for p in phases]
+def _phase_segments(learner: Learner, loop, first_step, phases):
+    """The episode's steps from ``first_step``, each in the code of its optimiser phase.
 
-    # Each episode runs the code of its optimiser phase: one carry-sized branch
-    # per episode instead of branches over the whole kernel on every step.
-    def body(carry, number):
-        length = config.steps_per_episode
-        span = optimizer.span_phase(
-            learn_count(number * length, config.batch_size),
-            learn_count((number + 1) * length, config.batch_size),
-        )
-        if phases != tuple(optimizer.phases):
-            span = jnp.asarray(position, jnp.int32)[span]
-        return jax.lax.switch(span, branches, carry, number)
+    One loop per phase over the steps it holds (none for most episodes), so no step
+    branches over the whole kernel: a ``lax.cond`` whose branches return the kernel and
+    its moments can copy them on every step, at the cost of a dense Adam step. The
+    bounds are unbatched under a vmap over seeds.
+    """
+    end_step = first_step + learner.config.steps_per_episode
+    starts = phase_first_steps(learner)
+    for i, (phase, start) in enumerate(starts):
+        if phase not in phases:
+            continue
+        stop = starts[i + 1][1] if i + 1 < len(starts) else None
+        lower = jnp.clip(start, first_step, end_step)
+        upper = end_step if stop is None else jnp.clip(stop, first_step, end_step)
+        step = functools.partial(_step_of_loop, learner, phase)
+        loop = jax.lax.fori_loop(lower, upper, step, loop)
+        if stop is not None and learner.optimizer.up_to_date_after(phase):
+            # The phase's last step was this episode's: bring every parameter up to date.
+            count = learn_count(stop, learner.config.batch_size)
+            left = (first_step < stop) & (stop <= end_step)
+            settled = functools.partial(up_to_date, learner, count=count, phase=phase)
+            carry = jax.lax.cond(left, settled, lambda c: c, loop[0])
+            loop = (carry, loop[1])
+    return loop
 
-    return body
+
+def _step_of_loop(learner: Learner, phase, step_number, loop):
+    return accumulate(learner, loop, step_number, phase)[0]
+
+
+def episode_phases(learner: Learner, first_episode: int, end_episode: int) -> tuple:
+    """The optimiser phases (of ``optimizer.phase_starts()``) that episodes ``[first, end)`` reach.
+
+    Static, in the optimiser's order. A program that will only ever play these episodes
+    compiles only their code: a short run inside the lazy optimiser's dense phase
+    compiles one phase of three.
+    """
+    length = learner.config.steps_per_episode
+    first = first_episode * length
+    last = max(end_episode, first_episode + 1) * length - 1  # the last step number
+    bounds = phase_first_steps(learner)
+    reached = []
+    for i, (phase, start) in enumerate(bounds):
+        stop = bounds[i + 1][1] if i + 1 < len(bounds) else None
+        if start <= last and (stop is None or first < stop):
+            reached.append(phase)
+    return tuple(reached)
 
 
 def run_chunk(
@@ -423,31 +456,27 @@ def run_chunk(
     Pass ``first_episode`` unbatched (``in_axes=None`` under a vmap over seeds). The
     returned carry has every parameter up to date (what a checkpoint stores), so a
     run is defined in chunks: :func:`make_train` scans over the same chunks.
-    ``steady`` (static) compiles the optimiser's steady phase alone; pass
-    :func:`steady_chunk` of the chunk (the result is the same, the code faster).
-    ``episodes`` (static ``(first, end)``) promises that this program only ever plays
-    episodes in ``[first, end)``, and compiles only their phases (:func:`episode_phases`);
+    ``steady`` (static) compiles the optimiser's steady phase alone, for chunks where
+    :func:`steady_chunk` holds. ``episodes`` (static ``(first, end)``) promises that
+    this program only ever plays episodes in ``[first, end)`` and compiles only the
+    phases they reach (:func:`episode_phases`); a step outside them would not be played.
     ``None`` compiles every phase.
     """
-    config, optimizer = learner.config, learner.optimizer
+    config = learner.config
     first = jnp.asarray(first_episode, jnp.int32)
     numbers = first + jnp.arange(num_episodes, dtype=jnp.int32)
     if steady:
         phases = ("steady",)
     elif episodes is None:
-        phases = tuple(optimizer.phases)
+        phases = tuple(phase for phase, _ in learner.optimizer.phase_starts())
     else:
-        # The run-time branch (None) stays: XLA then compiles each phase's code as a
-        # branch, as the unrestricted program does, and a run's numbers do not depend
-        # on how many seeds one call computes.
-        reached = episode_phases(learner, *episodes)
-        phases = tuple(p for p in optimizer.phases if p in reached or p is None)
+        phases = episode_phases(learner, *episodes)
     record = record_shape(learner, carry, phases[0])
-    body = _episode_body(learner, phases, record)
+    body = functools.partial(run_episode, learner, phases=phases, record=record)
 
     carry, metrics = jax.lax.scan(body, carry, numbers)
     end = (first + num_episodes) * config.steps_per_episode
-    final_phase = "steady" if steady else None
+    final_phase = phases[0] if len(phases) == 1 else None
     return up_to_date(learner, carry, learn_count(end, config.batch_size), final_phase), metrics
 
 
@@ -489,23 +518,12 @@ def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Ar
     init, run = make_chunk(config, env, env_params)
     chunk = chunk_size(config)
     chunk_firsts = np.arange(0, config.num_episodes, chunk)
-    with jax.ensure_compile_time_eval():
-        steady = np.asarray(steady_chunk(config, chunk_firsts), bool)
-    steady = np.broadcast_to(steady, chunk_firsts.shape)
-    # The chunks before the first steady one (all of them when none is steady).
-    early_end = int(chunk_firsts[~steady].max()) + chunk
-    early = functools.partial(run, num_episodes=chunk, episodes=(0, early_end))
+    # One program for every chunk, as the driver compiles it (train.driver.compiled_chunk).
+    play = functools.partial(run, num_episodes=chunk, episodes=(0, config.num_episodes))
 
     def train(key: jax.Array):
         def one_chunk(carry, first):
-            if not steady.any():  # the first chunk never is (it starts at Adam step 0)
-                return early(carry, first_episode=first)
-            return jax.lax.cond(
-                steady_chunk(config, first),
-                lambda c: run(c, chunk, first, steady=True),
-                lambda c: early(c, first_episode=first),
-                carry,
-            )
+            return play(carry, first_episode=first)
 
         firsts = jnp.asarray(chunk_firsts, jnp.int32)
         carry, metrics = jax.lax.scan(one_chunk, init(key), firsts)

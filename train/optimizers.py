@@ -3,10 +3,12 @@
 The learner (:mod:`train.learner`) holds one of these and never asks which. Each works on
 **one agent** (the learner vmaps it) and has:
 
-* ``phases``: the static phases a chunk can be compiled for (``(None,)`` but for the lazy
-  optimiser) and ``span_phase(first, end)``, the index into them of the Adam steps
-  ``[first, end)``; ``is_steady(count)``, whether a chunk from ``count`` on may be compiled
-  for the steady phase alone;
+* ``phases``: the static phases code can be compiled for (``(None,)`` but for the lazy
+  optimiser, whose ``None`` branches at run time); ``phase_starts()``, the first Adam step
+  count of each static phase, in order; ``up_to_date_after(phase)``, whether every
+  parameter must be brought up to date after a phase's last step; ``span_phase(first,
+  end)``, the index into ``phases`` of the Adam steps ``[first, end)``; ``is_steady(count)``,
+  whether a chunk from ``count`` on may be compiled for the steady phase alone;
 * ``init(params) -> state``;
 * ``q_values(params, state, obs, count, phase)``: Q ``[actions]`` at one observation, as
   the current parameters give it (the lazy optimiser brings the row up to date);
@@ -102,6 +104,12 @@ class _SinglePhase:
 
     phases = (None,)
 
+    def phase_starts(self) -> tuple:
+        return ((None, 0),)
+
+    def up_to_date_after(self, phase) -> bool:
+        return False
+
     def span_phase(self, first_count, end_count):
         return 0
 
@@ -190,6 +198,14 @@ class LazyRows:
     opt: LazyAdam
     loss: TDLoss
     phases = PHASES
+
+    def phase_starts(self) -> tuple:
+        return self.opt.phase_starts()
+
+    def up_to_date_after(self, phase) -> bool:
+        # Leaving the bias-corrected steps, every row is brought up to date once, so that
+        # the table (which assumes no bias correction) never reaches back into them.
+        return phase == "middle"
 
     def span_phase(self, first_count, end_count):
         return self.opt.span_phase(first_count, end_count)
