@@ -9,11 +9,14 @@ over a second named) and when each chunk ended (from process 0's progress bar):
 * ``seedsS_default``: ``--seeds S`` with the default placement (one single-threaded
   worker process per core, :mod:`train.workers`);
 * ``seedsS_one_device``: ``--seeds S --devices 1`` with XLA's default thread pool (how
-  ``train.dqn`` ran before it used the cores by default).
+  ``train.dqn`` ran before it used the cores by default);
+* ``seeds1_one_thread_checkout`` (with ``--checkout DIR``): the reference command run
+  from another checkout of the repository (an earlier revision), in the same interleaving.
 
     python bench/cores_throughput.py                  # paper preset, 100 episodes, S = 2
     python bench/cores_throughput.py --seeds 8 --episodes 50
     python bench/cores_throughput.py --skip-one-device --repeats 2   # best of 2, interleaved
+    git worktree add /tmp/before REV && python bench/cores_throughput.py --checkout /tmp/before
 """
 
 from __future__ import annotations
@@ -39,7 +42,9 @@ CHUNK_END = re.compile(rb"\] (\d+)/\d+ episodes ")
 INIT_COMPILE = b"Compiling jit(init_from_key_data)"
 
 
-def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str]) -> dict:
+def timed_run(
+    seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str], root: Path = ROOT
+) -> dict:
     """Wall seconds of one run of the command, process 0's compilations and chunk ends.
 
     ``chunk_end_s``: seconds from the start of the command to the end of each chunk (as
@@ -48,13 +53,15 @@ def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: lis
     when a block of its stderr arrives, so a little late).
     """
     env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
-    env.update(extra_env, PYTHONPATH=str(ROOT), JAX_LOG_COMPILES="1")
+    env.update(extra_env, PYTHONPATH=str(root), JAX_LOG_COMPILES="1")
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "train.dqn", "--preset", "paper", "--seeds", str(seeds)]
         cmd += ["--episodes", str(episodes), "--chunk-episodes", str(chunk), "--no-reference"]
         cmd += ["--no-plot", "--out", out, "--name", "run", *flags]
         start = time.perf_counter()
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(
+            cmd, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        )
         stderr, ends, started = b"", [], None
         while block := proc.stderr.read1(65536):
             now = time.perf_counter() - start
@@ -76,12 +83,19 @@ def timed_run(seeds: int, episodes: int, chunk: int, extra_env: dict, flags: lis
     }
 
 
+def _revision(checkout: Path) -> str:
+    return subprocess.run(
+        ["git", "-C", str(checkout), "rev-parse", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--chunk-episodes", type=int, default=50)
     p.add_argument("--skip-one-device", action="store_true")
+    p.add_argument("--checkout", type=Path, help="also time the reference from this checkout")
     p.add_argument(
         "--repeats",
         type=int,
@@ -91,23 +105,29 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     steps = 2000 * args.episodes
     settings = [
-        ("seeds1_one_thread", 1, {"PJRT_NPROC": "1"}, []),
-        (f"seeds{args.seeds}_default", args.seeds, {}, []),
+        ("seeds1_one_thread", 1, {"PJRT_NPROC": "1"}, [], ROOT),
+        (f"seeds{args.seeds}_default", args.seeds, {}, [], ROOT),
     ]
     if not args.skip_one_device:
-        settings.append((f"seeds{args.seeds}_one_device", args.seeds, {}, ["--devices", "1"]))
+        flags = ["--devices", "1"]
+        settings.append((f"seeds{args.seeds}_one_device", args.seeds, {}, flags, ROOT))
     if args.repeats < 1:
         raise SystemExit(f"--repeats {args.repeats} is out of range: allowed an integer >= 1")
+    if args.checkout is not None:
+        if not (args.checkout / "train" / "dqn.py").is_file():
+            raise SystemExit(f"--checkout {args.checkout}: not a checkout of this repository")
+        checkout = args.checkout.resolve()
+        settings.append(("seeds1_one_thread_checkout", 1, {"PJRT_NPROC": "1"}, [], checkout))
     runs = {name: [] for name, *_ in settings}
     # Interleaved (one of each setting, then again), so that a slow spell of a shared
     # machine falls on every setting rather than on one.
     for _ in range(args.repeats):
-        for name, seeds, extra_env, flags in settings:
+        for name, seeds, extra_env, flags, root in settings:
             runs[name].append(
-                timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags)
+                timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags, root)
             )
     rows = []
-    for name, seeds, _, _ in settings:
+    for name, seeds, *_ in settings:
         fastest = min(runs[name], key=lambda timed: timed["wall_s"])
         row = {"setting": name, "seeds": seeds, "steps_per_s": seeds * steps / fastest["wall_s"]}
         rows.append({**row, **fastest, "wall_s_every_run": [t["wall_s"] for t in runs[name]]})
@@ -122,6 +142,7 @@ def main(argv=None) -> dict:
         "cores": len(os.sched_getaffinity(0)),
         "jax": jax.__version__,
         "repeats": args.repeats,
+        "checkout_revision": _revision(args.checkout) if args.checkout else None,
         "results": rows,
     }
     print(json.dumps(report, indent=2))

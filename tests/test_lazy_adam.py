@@ -403,6 +403,49 @@ def test_a_program_compiles_the_phases_its_episodes_reach():
     assert late == ("steady",)
 
 
+def test_an_episode_across_the_table_switch_plays_as_the_run_time_branches():
+    """Each phase's loop, and every row brought up to date between them, as one branching step.
+
+    Episode 180 of the tiny preset holds Adam steps 17 991 … 18 090, across the switch
+    to the table at 18 013. The trainer plays it as one loop per phase; the reference
+    plays every step in the code that branches on the count at run time (``phase=None``).
+    They agree to float32 rounding.
+    """
+    from train import learner as L
+    from train.config import preset
+
+    # 21 x 21 lattice points: most rows are not read between two materializations.
+    cfg = preset(
+        "tiny", num_episodes=182, chunk_episodes=1, env_overrides={"lattice_spacing_m": 25.0}
+    )
+    learner = L.make_learner(cfg)
+    init, run = L.make_chunk(cfg)
+    carry = jax.jit(lambda k: run(init(k), 1, 0, episodes=(0, 1))[0])(jax.random.key(3))
+    carry = L.continue_at(cfg, carry, 180)
+    record = L.record_shape(learner, carry, None)
+
+    def branching(carry):
+        zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record)
+        steps = 180 * 100 + jnp.arange(100, dtype=jnp.int32)
+        body = functools.partial(L.accumulate, learner, phase=None)
+        (carry, sums), _ = jax.lax.scan(body, (carry, zeros), steps)
+        return L.up_to_date(learner, carry, L.learn_count(181 * 100, cfg.batch_size)), sums
+
+    phased, metrics = jax.jit(lambda c: run(c, 1, 180))(carry)
+    reference, sums = jax.jit(branching)(carry)
+    assert L.episode_phases(learner, 180, 181) == ("middle", "steady")
+    # Without the chunk's closing materialization: every row current as of the switch.
+    episode = functools.partial(L.run_episode, learner, phases=("middle", "steady"), record=record)
+    last = np.asarray(jax.jit(episode)(carry, jnp.int32(180))[0].opt_state.rows.last)
+    bias_until = LazyAdam(cfg.learning_rate).bias_until
+    assert last.min() == bias_until + 1 and (last == bias_until + 1).mean() > 0.5
+    np.testing.assert_array_equal(np.asarray(phased.opt_state.rows.last), 18_091)
+    np.testing.assert_array_equal(phased.opt_state.count, reference.opt_state.count)
+    for a, b in zip(jax.tree.leaves(phased.params), jax.tree.leaves(reference.params), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(metrics["episode_reward"][0], sums["episode_reward"], rtol=1e-5)
+
+
 def test_the_raveled_head_keeps_the_leaf_order_the_format_2_migration_assumes():
     tree = {"b": jnp.arange(3.0), "a": {"k": jnp.arange(6.0).reshape(2, 3) + 10}}
     flat, unravel = ravel_pytree(tree)

@@ -358,12 +358,12 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
         body = functools.partial(accumulate, learner, phase=phases[0])
         (carry, sums), _ = jax.lax.scan(body, (carry, zeros), step_numbers)
     else:
-        # The phases' loops are a branch of a cond that always takes it (as they were
-        # when each episode ran in a branch of its phase). Outside a branch
+        # The phases' loops are a branch of a cond that always takes it. Outside a branch
         # XLA compiles the network's dots for one seed (a vmapped axis of size 1, which it
-        # drops) through another kernel than for several, and the last bits differ; inside
-        # one, a seed trained alone (the driver's one seed per call) and a seed of a batch
-        # (make_train under vmap) agree bit for bit.
+        # drops) through another kernel than for several; inside one, a seed trained
+        # alone (the driver's one seed per call) and a seed of a batch (make_train under
+        # vmap) agree bit for bit in the dense phase (tests/test_train.py), though not in
+        # the row-sparse ones.
         play = functools.partial(_phase_segments, learner, first_step=first_step, phases=phases)
         carry, sums = jax.lax.cond(episode_number >= 0, play, lambda loop: loop, (carry, zeros))
     learned = sums.pop("learned")
