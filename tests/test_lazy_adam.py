@@ -414,7 +414,7 @@ def test_an_episode_across_the_table_switch_plays_as_the_run_time_branches():
     from train import learner as L
     from train.config import preset
 
-    # 21 x 21 lattice points: most rows are not read between two materializations.
+    # 21 x 21 lattice points, 1 764 states: most rows are not read in an episode.
     cfg = preset(
         "tiny", num_episodes=182, chunk_episodes=1, env_overrides={"lattice_spacing_m": 25.0}
     )
