@@ -68,7 +68,7 @@ TAIL_TOLERANCE = 1e-10
 QUADRATURE_TOLERANCE = 1e-7
 
 KERNEL_PATH = ("params", "input", "kernel")
-#: Static phases code can be compiled for (``None``: branch at run time); see span_phase.
+#: Static phases code can be compiled for (``None``: branch at run time); see phase_starts.
 PHASES = ("dense", "middle", "steady", None)
 
 
