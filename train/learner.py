@@ -380,16 +380,19 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
     return carry.replace(episode=carry.episode + 1), sums
 
 
-def phase_first_steps(learner: Learner) -> tuple:
-    """``((phase, first step number), ...)``: the step numbers each optimiser phase starts at.
+def phase_step_spans(learner: Learner) -> tuple:
+    """``((phase, first step, end step or None), ...)``: the step numbers of each optimiser phase.
 
-    From ``optimizer.phase_starts()`` through :func:`learn_count` (Python ints).
+    From ``optimizer.phase_starts()`` through :func:`learn_count` (Python ints); a phase
+    ends where the next begins, the last one never (``None``).
     """
     lag = learner.config.batch_size - 1
-    return tuple(
+    firsts = [
         (phase, count + lag if count > 0 else 0)
         for phase, count in learner.optimizer.phase_starts()
-    )
+    ]
+    ends = [first for _, first in firsts[1:]] + [None]
+    return tuple((phase, first, end) for (phase, first), end in zip(firsts, ends, strict=True))
 
 
 def _phase_segments(learner: Learner, loop, first_step, phases):
@@ -401,11 +404,9 @@ def _phase_segments(learner: Learner, loop, first_step, phases):
     bounds are unbatched under a vmap over seeds.
     """
     end_step = first_step + learner.config.steps_per_episode
-    starts = phase_first_steps(learner)
-    for i, (phase, start) in enumerate(starts):
+    for phase, start, stop in phase_step_spans(learner):
         if phase not in phases:
             continue
-        stop = starts[i + 1][1] if i + 1 < len(starts) else None
         lower = jnp.clip(start, first_step, end_step)
         upper = end_step if stop is None else jnp.clip(stop, first_step, end_step)
         step = functools.partial(_step_of_loop, learner, phase)
@@ -434,13 +435,11 @@ def episode_phases(learner: Learner, first_episode: int, end_episode: int) -> tu
     length = learner.config.steps_per_episode
     first = first_episode * length
     last = max(end_episode, first_episode + 1) * length - 1  # the last step number
-    bounds = phase_first_steps(learner)
-    reached = []
-    for i, (phase, start) in enumerate(bounds):
-        stop = bounds[i + 1][1] if i + 1 < len(bounds) else None
-        if start <= last and (stop is None or first < stop):
-            reached.append(phase)
-    return tuple(reached)
+    return tuple(
+        phase
+        for phase, start, stop in phase_step_spans(learner)
+        if start <= last and (stop is None or first < stop)
+    )
 
 
 def run_chunk(
