@@ -10,8 +10,9 @@ over a second named) and when each chunk ended (from process 0's progress bar):
   worker process per core, :mod:`train.workers`);
 * ``seedsS_one_device``: ``--seeds S --devices 1`` with XLA's default thread pool (how
   ``train.dqn`` ran before it used the cores by default);
-* ``seeds1_one_thread_checkout`` (with ``--checkout DIR``): the reference command run
-  from another checkout of the repository (an earlier revision), in the same interleaving.
+* ``seeds1_one_thread_checkout`` and ``seedsS_default_checkout`` (with ``--checkout
+  DIR``): the reference and the default placement run from another checkout of the
+  repository (an earlier revision), in the same interleaving.
 
     python bench/cores_throughput.py                  # paper preset, 100 episodes, S = 2
     python bench/cores_throughput.py --seeds 8 --episodes 50
@@ -89,6 +90,16 @@ def _revision(checkout: Path) -> str:
     ).stdout.strip()
 
 
+def _cpu_model() -> str | None:
+    """The CPU's model name (Linux), e.g. ``"AMD EPYC"``; ``None`` where it is not known."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return None
+    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+    return names[0] if names else None
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=2)
@@ -118,6 +129,7 @@ def main(argv=None) -> dict:
             raise SystemExit(f"--checkout {args.checkout}: not a checkout of this repository")
         checkout = args.checkout.resolve()
         settings.append(("seeds1_one_thread_checkout", 1, {"PJRT_NPROC": "1"}, [], checkout))
+        settings.append((f"seeds{args.seeds}_default_checkout", args.seeds, {}, [], checkout))
     runs = {name: [] for name, *_ in settings}
     # Interleaved (one of each setting, then again), so that a slow spell of a shared
     # machine falls on every setting rather than on one.
@@ -140,6 +152,7 @@ def main(argv=None) -> dict:
         "command": "python -m train.dqn --preset paper --episodes "
         f"{args.episodes} --chunk-episodes {args.chunk_episodes} --no-reference --no-plot",
         "cores": len(os.sched_getaffinity(0)),
+        "cpu": _cpu_model(),
         "jax": jax.__version__,
         "repeats": args.repeats,
         "checkout_revision": _revision(args.checkout) if args.checkout else None,

@@ -7,7 +7,6 @@ on 127.0.0.1).
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import textwrap
@@ -17,6 +16,7 @@ import jax
 import numpy as np
 import pytest
 
+from tests import processes
 from train import dqn as cli
 from train import sharding, workers
 
@@ -85,12 +85,6 @@ def test_two_host_devices_give_the_unsharded_numbers(tmp_path):
     }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_two_processes_and_the_default_placement_give_one_processs_numbers(tmp_path):
     common = [sys.executable, "-m", "train.dqn", "--preset", "tiny", "--seeds", "2"]
     common += ["--episodes", "4", "--chunk-episodes", "2", "--episode-length", "20"]
@@ -102,30 +96,24 @@ def test_two_processes_and_the_default_placement_give_one_processs_numbers(tmp_p
     num_workers = min(workers.cores(), 2)
     placed = "default" if num_workers == 2 else "multi"
     if placed == "multi":
-        address = f"127.0.0.1:{_free_port()}"
-        procs = [
-            subprocess.Popen(
-                [*common, "--name", "multi", "--coordinator", address, "--num-processes", "2"]
-                + ["--process-id", str(i)],
-                env=_env(),
-                stdout=subprocess.PIPE,
-                stderr=subprocess.PIPE,
-                text=True,
-                cwd=ROOT,
-            )
-            for i in range(2)
-        ]
-        outputs = [p.communicate(timeout=600) for p in procs]
-        for p, (_, err) in zip(procs, outputs, strict=True):
-            assert p.returncode == 0, err[-3000:]
+        address = processes.local_address()
+        flags = ["--name", "multi", "--coordinator", address, "--num-processes", "2"]
+        processes.run_together(
+            [[*common, *flags, "--process-id", str(i)] for i in range(2)], _env()
+        )
     if placed == "default":
-        env = _env()
+        temp = tmp_path.parent / f"{tmp_path.name}-temp"
+        temp.mkdir()
+        env = _env(TMPDIR=str(temp))
         env.pop("JAX_PLATFORMS")
         env.pop("PJRT_NPROC", None)
         done = subprocess.run(
             [*common, "--name", "default"], env=env, capture_output=True, text=True, cwd=ROOT
         )
         assert done.returncode == 0, done.stderr[-3000:]
+        # The directory the processes shared their compilations through
+        # (train.compile_share, tests/test_compile_share.py) is gone.
+        assert not list(temp.glob("jaxuav-compile-*"))
     # The reference in this interpreter (its backend has started, so one process): the
     # same program as process 0's, which the suite's compilation cache then holds.
     cli.main([*common[3:], "--name", "single", "--devices", "1"])

@@ -57,10 +57,11 @@ def _processes_naming(token: str) -> list[str]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/cmdline").exists(), reason="needs Linux /proc")
-def test_a_refused_run_stops_the_workers_it_started_and_writes_nothing(tmp_path):
+def test_a_refused_run_stops_the_workers_it_started_and_writes_nothing(tmp_path_factory):
     if workers.cores() < 2:
         pytest.skip("one core: the command starts no workers")
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    tmp_path, temp = tmp_path_factory.mktemp("out"), tmp_path_factory.mktemp("temp")
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TMPDIR=str(temp))
     for name in ("JAX_PLATFORMS", "PJRT_NPROC", "XLA_FLAGS"):
         env.pop(name, None)
     token = f"refused-{os.getpid()}"
@@ -72,3 +73,4 @@ def test_a_refused_run_stops_the_workers_it_started_and_writes_nothing(tmp_path)
     assert len(lines) == 1 and "num_episodes=0 is out of range" in lines[0], done.stderr
     assert not any(tmp_path.iterdir())
     assert _processes_naming(token) == []  # the worker it started is gone, not orphaned
+    assert not list(temp.glob("jaxuav-compile-*"))  # and so is the directory it made

@@ -28,7 +28,7 @@ import jax
 import numpy as np
 
 import jaxuav
-from train import driver, flags, io, rundir, sharding, signals, workers
+from train import compile_share, driver, flags, io, rundir, sharding, signals, workers
 from train.config import PRESETS, DQNConfig, check_seeds, preset
 from train.errors import fail, file_errors_as_one_line
 from train.learner import make_env
@@ -82,6 +82,7 @@ def _start_processes(args) -> None:
         sharding.initialize(args.coordinator, args.num_processes, args.process_id)
     except ValueError as err:
         fail(str(err))
+    compile_share.enable()  # the default placement's processes: one compilation for all
     if args.devices is None:
         args.devices = "all"
 

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import io, metrics_log, rundir, sharding, signals
+from train import compile_share, io, metrics_log, rundir, sharding, signals
 from train.config import DQNConfig, chunk_size
 from train.learner import make_chunk, seed_keys
 
@@ -100,6 +100,9 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
         jax.vmap(lambda carry, first: run(carry, chunk, first, episodes=episodes), (0, None)),
         donate_argnums=0,
     )
+    # The default placement's worker processes load process 0's executables.
+    jitted_init = compile_share.compiled_first_by_process_0(jitted_init)
+    jitted_run = compile_share.compiled_first_by_process_0(jitted_run)
 
     def init_seeds(keys):
         key_data = jax.random.key_data(keys)

@@ -18,11 +18,15 @@ import argparse
 import dataclasses
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+#: ``train.compile_share.ENV_DIR`` (this module imports no JAX).
+SHARE_DIR_ENV = "JAXUAV_COMPILE_SHARE_DIR"
 
 
 def cores() -> int:
@@ -42,13 +46,16 @@ def worker_count(num_seeds: int, num_cores: int) -> int:
 class Placement:
     """The workers of a run: ``processes[k - 1]`` is process ``k`` of ``count``.
 
-    ``logs`` hold each worker's stderr, shown only if it fails.
+    ``logs`` hold each worker's stderr, shown only if it fails. ``share_dir`` is the
+    directory the processes share their compilations through (:mod:`train.compile_share`);
+    the placement made it and removes it.
     """
 
     address: str
     count: int
     processes: list = dataclasses.field(default_factory=list)
     logs: list = dataclasses.field(default_factory=list)
+    share_dir: str | None = None
 
     def stop(self) -> None:
         """Stop the workers (a run that failed or was refused) and close their logs."""
@@ -63,8 +70,14 @@ class Placement:
         self.close()
 
     def close(self) -> None:
+        """Close the logs and remove the share directory (call once the workers are gone)."""
         for log in self.logs:
             log.close()
+        if self.share_dir is not None:
+            shutil.rmtree(self.share_dir, ignore_errors=True)
+            if os.environ.get(SHARE_DIR_ENV) == self.share_dir:
+                del os.environ[SHARE_DIR_ENV]
+            self.share_dir = None
 
 
 def _placement_parser() -> argparse.ArgumentParser:
@@ -115,8 +128,9 @@ def start(argv: list[str], num_seeds: int | None) -> Placement | None:
     """Start the workers of ``python -m train.dqn argv`` for ``num_seeds`` seeds.
 
     ``None`` (nothing started) if one process serves: ``num_seeds`` is ``None`` or has
-    no divisor in ``2 .. cores()``. Sets ``PJRT_NPROC=1`` (unless given) for this
-    process and the workers; call it before JAX starts a backend.
+    no divisor in ``2 .. cores()``. Sets ``PJRT_NPROC=1`` (unless given) and the
+    directory of the shared compilations (:data:`SHARE_DIR_ENV`) for this process and
+    the workers; call it before JAX starts a backend.
     """
     if num_seeds is None:
         return None
@@ -127,6 +141,8 @@ def start(argv: list[str], num_seeds: int | None) -> Placement | None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         placement = Placement(f"127.0.0.1:{s.getsockname()[1]}", count)
+    placement.share_dir = tempfile.mkdtemp(prefix="jaxuav-compile-")
+    os.environ[SHARE_DIR_ENV] = placement.share_dir
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     common = [sys.executable, "-m", "train.dqn", *argv, "--no-progress", "--no-plot"]
     common += ["--coordinator", placement.address, "--num-processes", str(count)]
