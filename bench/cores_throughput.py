@@ -3,7 +3,8 @@
 Runs the command of docs/benchmarks.md ("Both cores") in a fresh process per setting
 and prints JSON with steps/s = seeds x episodes x steps per episode / wall time, the
 seconds process 0 spent in XLA compilation (``JAX_LOG_COMPILES``, with each program
-over a second named) and when each chunk ended (from process 0's progress bar):
+over a second named) and when each chunk ended (from process 0's progress bar). Each
+row is a setting's fastest run; ``ratio_of_medians`` compares the median runs instead:
 
 * ``seeds1_one_thread``: ``--seeds 1`` under ``PJRT_NPROC=1`` (the reference);
 * ``seedsS_default``: ``--seeds S`` with the default placement (one single-threaded
@@ -26,6 +27,7 @@ import argparse
 import json
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -142,9 +144,16 @@ def main(argv=None) -> dict:
     for name, seeds, *_ in settings:
         fastest = min(runs[name], key=lambda timed: timed["wall_s"])
         row = {"setting": name, "seeds": seeds, "steps_per_s": seeds * steps / fastest["wall_s"]}
-        rows.append({**row, **fastest, "wall_s_every_run": [t["wall_s"] for t in runs[name]]})
+        walls = [t["wall_s"] for t in runs[name]]
+        rows.append({**row, **fastest, "wall_s_every_run": walls})
+        rows[-1]["chunk_end_s_every_run"] = [t["chunk_end_s"] for t in runs[name]]
+        rows[-1]["wall_s_median"] = statistics.median(walls)
     for row in rows:
         row["ratio_vs_seeds1_one_thread"] = row["steps_per_s"] / rows[0]["steps_per_s"]
+        # The same ratio from each setting's median run, less sensitive to one fast run.
+        row["ratio_of_medians"] = (
+            row["seeds"] * rows[0]["wall_s_median"] / (rows[0]["seeds"] * row["wall_s_median"])
+        )
     import jax
 
     report = {

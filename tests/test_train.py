@@ -332,6 +332,27 @@ def test_sigkill_then_resume_is_bit_identical(tmp_path):
     ).read_bytes()
 
 
+def test_a_checkpoint_written_while_the_next_chunk_runs_holds_its_own_chunk(tmp_path):
+    # The driver writes chunk k's files while chunk k + 1 runs (its carry donated): the
+    # previous checkpoint of a 3-chunk run must be the state a run stopped after 2 holds.
+    cfg = preset(
+        "tiny",
+        num_episodes=6,
+        chunk_episodes=2,
+        optimizer="adam_dense",
+        env_overrides={"episode_length": 20},
+    )
+    driver.run(cfg, tmp_path / "three", 2, progress=False)
+    driver.run(cfg, tmp_path / "two", 2, progress=False, stop_after_chunks=2)
+    written_during = np.load(tmp_path / "three" / "checkpoint.prev.npz")
+    written_after = np.load(tmp_path / "two" / "checkpoint.npz")
+    assert written_during.files == written_after.files
+    for k in written_after.files:
+        np.testing.assert_array_equal(written_during[k], written_after[k], err_msg=k)
+    final = np.load(tmp_path / "three" / "checkpoint.npz")
+    assert final[".episode"].tolist() == [6, 6] and written_after[".episode"].tolist() == [4, 4]
+
+
 def test_greedy_policy_learns_the_tiny_config(tmp_path):
     """1 drone, 1 user, 1 pilot: best achievable is the drone above the user at 0.5 W."""
     cfg = tiny()

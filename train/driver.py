@@ -270,24 +270,38 @@ def _train_loop(
     chunk = chunk_size(config)
     writer = sharding.is_writer()
     start, parts = done, [] if metrics is None else [metrics]
+    finished = None  # the last chunk's (first episode, metrics, host carry), not yet written
+
+    def write(first, new, host_carry, rotate):
+        if writer:
+            manifest["episodes_done"] = first + chunk
+            _write_chunk(run_dir, first, new, io.tree_to_arrays(host_carry), manifest, rotate)
+            signals.progress(first + chunk)
+        if progress is not None:
+            progress.update(first + chunk, float(np.mean(new["episode_reward"][:, -chunk:, 0])))
+
     while done < config.num_episodes:
         if stop_after is not None and (done - start) // chunk >= stop_after:
             break
-        carry, new = run_seeds(carry, np.int32(done))
+        try:
+            carry, new = run_seeds(carry, np.int32(done))
+        finally:
+            # The chunk just dispatched runs while the one before is written. Its host
+            # copy stays valid: a buffer that numpy still views is copied, not donated.
+            if finished is not None:
+                write(*finished, rotate)
+                rotate = True
         new = sharding.to_host(new)
         parts.append(new)
-        checkpoint = io.tree_to_arrays(sharding.to_host(carry))
-        if writer:
-            manifest["episodes_done"] = done + chunk
-            _write_chunk(run_dir, done, new, checkpoint, manifest, rotate)
-            signals.progress(done + chunk)
+        finished = (done, new, sharding.to_host(carry))
         done += chunk
-        rotate = True
-        if progress is not None:
-            progress.update(done, float(np.mean(new["episode_reward"][:, -chunk:, 0])))
+    if finished is not None:
+        write(*finished, rotate)
     metrics = _joined(parts, done)
     if done >= config.num_episodes:
-        params = sharding.to_host(carry.params)  # a gather: every process takes part
+        # The last chunk's host copy; a resumed run with no chunk left gathers (every
+        # process takes part).
+        params = finished[2].params if finished is not None else sharding.to_host(carry.params)
         if writer:
             _finish(run_dir, params, metrics, manifest)
     return carry, metrics
