@@ -164,6 +164,7 @@ def main(argv=None) -> dict:
         "cpu": _cpu_model(),
         "jax": jax.__version__,
         "repeats": args.repeats,
+        "revision": _revision(ROOT),
         "checkout_revision": _revision(args.checkout) if args.checkout else None,
         "results": rows,
     }
