@@ -28,9 +28,9 @@ ARGV = [
 ARGV += ["--no-reference", "--no-plot", "--no-progress", *DENSE_ADAM]
 
 
-def start(out: Path, *extra) -> subprocess.Popen:
+def start(out: Path, *extra, **env_extra) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "train.dqn", *ARGV, "--out", str(out), "--name", "r", *extra]
-    env = dict(os.environ, PJRT_NPROC="1")
+    env = dict(os.environ, PJRT_NPROC="1", **env_extra)
     return subprocess.Popen(
         cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True, start_new_session=True
     )
@@ -74,10 +74,14 @@ def test_ctrl_c_while_compiling_leaves_a_resumable_run(tmp_path):
     )
 
 
-def test_sigterm_stops_every_worker_and_keeps_the_last_chunk(tmp_path):
-    process = start(tmp_path, "--seeds", "2")  # a worker process per core by default
+def test_sigterm_stops_every_worker_and_keeps_the_last_chunk(tmp_path_factory):
+    tmp_path, temp = tmp_path_factory.mktemp("out"), tmp_path_factory.mktemp("temp")
+    # A worker process per core by default.
+    process = start(tmp_path, "--seeds", "2", TMPDIR=str(temp))
     wait_for(tmp_path / "r" / "checkpoint.npz", process)
+    assert list(temp.glob("jaxuav-compile-*"))  # the workers' shared compilations
     stopped(process, signal.SIGTERM)
+    assert not list(temp.glob("jaxuav-compile-*"))
     time.sleep(0.5)
     done = int(np.load(tmp_path / "r" / "checkpoint.npz")[".episode"].ravel()[0])
     assert 1 <= done < 4000

@@ -17,6 +17,7 @@ if __name__ == "__main__":  # before JAX starts any thread, so that every thread
     _EARLY_WORKERS = _workers.start(_sys.argv[1:], _workers.planned_seeds(_sys.argv[1:]))
     if _EARLY_WORKERS is not None:
         _signals.add_children(_EARLY_WORKERS.processes)
+        _signals.remove_on_stop(_EARLY_WORKERS.share_dir)
 
 import argparse
 import json
@@ -200,7 +201,9 @@ def _default_placement(args, argv, early):
     placement = early
     if placement is None:
         placement = workers.start(argv, num_seeds)
-        signals.add_children([] if placement is None else placement.processes)
+        if placement is not None:
+            signals.add_children(placement.processes)
+            signals.remove_on_stop(placement.share_dir)
     if placement is not None:
         args.coordinator, args.num_processes, args.process_id = (
             placement.address,

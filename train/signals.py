@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -26,6 +27,7 @@ _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _lock = threading.RLock()
 _state = {"installed": False, "deferred": 0, "pending": None, "episodes_done": 0}
 _children: list = []
+_directories: list = []
 _message: list[Callable[[int], str | None]] = [lambda done: None]
 
 
@@ -55,6 +57,11 @@ def set_message(message: Callable[[int], str | None]) -> None:
 def add_children(processes) -> None:
     """Processes (``subprocess.Popen``) to stop with the command."""
     _children.extend(processes)
+
+
+def remove_on_stop(directory) -> None:
+    """A temporary directory the command made, removed once its children have stopped."""
+    _directories.append(directory)
 
 
 def progress(episodes_done: int) -> None:
@@ -106,4 +113,6 @@ def _stop(signum: int) -> None:
     for process in _children:
         with contextlib.suppress(Exception):
             process.wait(timeout=10)
+    for directory in _directories:
+        shutil.rmtree(directory, ignore_errors=True)
     os._exit(128 + signum)
