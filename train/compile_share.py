@@ -2,8 +2,8 @@
 
 The workers of the default placement (:mod:`train.workers`) run the same programs, each
 on its one CPU device. Compiled in every process at once, each compilation has one core
-where alone it has them all: the 100-episode paper command spent twice the compile
-time of one process before its first chunk (docs/benchmarks.md, "Both cores"). Here
+where alone it has them all, and took longer than one process's (docs/benchmarks.md,
+"Both cores"). Here
 process 0 compiles each program and writes it to JAX's persistent compilation cache;
 the other processes trace and lower it meanwhile, wait for process 0's mark and load it.
 
@@ -70,9 +70,10 @@ def compiled_first_by_process_0(fn):
     _state["programs"] += 1
     # Every process wraps the same programs in the same order, so the count names them.
     mark = _state["dir"] / f"program-{_state['programs']}.compiled"
-    compiled = []
+    compiled = False
 
     def call(*args):
+        nonlocal compiled
         if not compiled:
             lowered = fn.lower(*args)
             if jax.process_index() == 0:
@@ -81,7 +82,7 @@ def compiled_first_by_process_0(fn):
             else:
                 _wait_for(mark)
                 lowered.compile()
-            compiled.append(True)  # fn's call below finds the executable in memory
+            compiled = True  # fn's call below finds the executable in memory
         return fn(*args)
 
     return call

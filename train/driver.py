@@ -287,7 +287,8 @@ def _train_loop(
             carry, new = run_seeds(carry, np.int32(done))
         finally:
             # The chunk just dispatched runs while the one before is written. Its host
-            # copy stays valid: a buffer that numpy still views is copied, not donated.
+            # copy stays valid: a buffer that numpy still views is copied, not donated
+            # (tests/test_train.py).
             if finished is not None:
                 write(*finished, rotate)
                 rotate = True
