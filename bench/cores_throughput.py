@@ -4,7 +4,9 @@ Runs the command of docs/benchmarks.md ("Both cores") in a fresh process per set
 and prints JSON with steps/s = seeds x episodes x steps per episode / wall time, the
 seconds process 0 spent in XLA compilation (``JAX_LOG_COMPILES``, with each program
 over a second named) and when each chunk ended (from process 0's progress bar). Each
-row is a setting's fastest run; ``ratio_of_medians`` compares the median runs instead:
+row is a setting's fastest run; ``ratio_of_medians`` compares the median runs instead, and
+``ratio_median_of_rounds`` is the median over the rounds of each round's ratio (against
+the one-seed run of the same checkout, run just before it):
 
 * ``seeds1_one_thread``: ``--seeds 1`` under ``PJRT_NPROC=1`` (the reference);
 * ``seedsS_default``: ``--seeds S`` with the default placement (one single-threaded
@@ -148,12 +150,23 @@ def main(argv=None) -> dict:
         rows.append({**row, **fastest, "wall_s_every_run": walls})
         rows[-1]["chunk_end_s_every_run"] = [t["chunk_end_s"] for t in runs[name]]
         rows[-1]["wall_s_median"] = statistics.median(walls)
-    for row in rows:
+    for row, (_, _, _, _, root) in zip(rows, settings, strict=True):
         row["ratio_vs_seeds1_one_thread"] = row["steps_per_s"] / rows[0]["steps_per_s"]
         # The same ratio from each setting's median run, less sensitive to one fast run.
         row["ratio_of_medians"] = (
             row["seeds"] * rows[0]["wall_s_median"] / (rows[0]["seeds"] * row["wall_s_median"])
         )
+        # Each round against the one-seed run of its checkout in the same round, minutes
+        # apart: the machine's drift between rounds cancels.
+        ref = "seeds1_one_thread" if root == ROOT else "seeds1_one_thread_checkout"
+        if row["setting"] == ref:  # the checkout's reference against this checkout's
+            ref = "seeds1_one_thread"
+        pairs = [
+            row["seeds"] * r["wall_s"] / t["wall_s"]
+            for r, t in zip(runs[ref], runs[row["setting"]], strict=True)
+        ]
+        row["ratio_per_round"] = pairs
+        row["ratio_median_of_rounds"] = statistics.median(pairs)
     import jax
 
     report = {

@@ -114,13 +114,11 @@ def test_memory_estimate_is_the_carry_size():
         driver.check_memory(cfg, 2, limit_bytes=size)
 
 
-def test_a_format_2_lazy_adam_checkpoint_is_migrated():
-    # Format 2 kept the lazy Adam's head moments as a tree; format 3 ravels them.
+def _two_agents_lazy_state():
+    """``(one agent's params, the lazy Adam state of two such agents)``: 4 rows, width 3."""
     import jax
-    import optax
-    from jax.flatten_util import ravel_pytree
 
-    from train.lazy_adam import LazyAdam, _head_of
+    from train.lazy_adam import LazyAdam
 
     one = {
         "params": {
@@ -128,8 +126,19 @@ def test_a_format_2_lazy_adam_checkpoint_is_migrated():
             "output": {"kernel": np.zeros((3, 2)), "bias": np.zeros(2)},
         }
     }
-    params = jax.tree.map(lambda x: np.stack([x, x]), one)  # two agents
-    state = jax.vmap(LazyAdam(1e-3).init)(params)
+    params = jax.tree.map(lambda x: np.stack([x, x]), one)
+    return one, jax.vmap(LazyAdam(1e-3).init)(params)
+
+
+def test_a_format_2_lazy_adam_checkpoint_is_migrated():
+    # Format 2 kept the lazy Adam's head moments as a tree; format 3 ravels them.
+    import jax
+    import optax
+    from jax.flatten_util import ravel_pytree
+
+    from train.lazy_adam import _head_of
+
+    one, state = _two_agents_lazy_state()
     size = 3 + 3 * 2 + 2
     mu = np.arange(2 * size, dtype=np.float32).reshape(2, size)
     nu = mu + 100
@@ -144,3 +153,18 @@ def test_a_format_2_lazy_adam_checkpoint_is_migrated():
     np.testing.assert_array_equal(restored.head[0].mu, mu)
     np.testing.assert_array_equal(restored.head[0].nu, nu)
     np.testing.assert_array_equal(restored.rows.mu, state.rows.mu)
+
+
+def test_a_format_3_lazy_adam_checkpoint_gains_its_drawn_rows():
+    # Format 3 had no record of the rows minibatches drew; it is rebuilt from the moments.
+    _, state = _two_agents_lazy_state()
+    mu = np.zeros((2, 4, 3), np.float32)
+    mu[0, 2, 1], mu[1, 0, 0], mu[1, 3, 2] = 0.5, -0.5, 0.25
+    state = state._replace(rows=state.rows._replace(mu=mu, nu=mu * mu))
+    arrays = io.tree_to_arrays({"opt_state": state})
+    arrays = {k: v for k, v in arrays.items() if ".drawn." not in k}
+    arrays["__format__"] = np.asarray(3)
+    restored = io.arrays_to_tree({"opt_state": state}, arrays)["opt_state"]
+    assert restored.drawn.count.tolist() == [1, 2]
+    assert restored.drawn.order.tolist() == [[2, 4, 4, 4], [0, 3, 4, 4]]
+    np.testing.assert_array_equal(restored.rows.mu, mu)

@@ -488,3 +488,89 @@ def test_the_head_is_stepped_as_optax_adam_steps_it(opt_class):
     for leaf in (("input", "bias"), ("output", "kernel"), ("output", "bias")):
         got, want = new["params"][leaf[0]][leaf[1]], expected["params"][leaf[0]][leaf[1]]
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9, err_msg=str(leaf))
+
+
+# -- the dense phase on the drawn rows -------------------------------------------------
+
+
+def _dense_steps(rows, grads, enabled, rows_bound):
+    """Dense-phase steps of LazyAdam (``phase="dense"``), with or without a rows bound."""
+    opt = LazyAdam(LR, B1, B2, EPS)
+    kernel0 = np.random.default_rng(3).normal(0, 0.05, (NUM_ROWS, WIDTH)).astype(np.float32)
+
+    def body(carry, xs):
+        params, state = carry
+        r, g, on = xs
+        count = state.count  # unbatched here: no vmap
+        current = opt.read(params, state, r, count, "dense")
+        head = zero_head_grads(params["params"]["input"]["kernel"])
+        bound = None if rows_bound is None else rows_bound(count)
+        params, state = opt.apply(
+            params, state, r, current, g, head, on, count, "dense", rows_bound=bound
+        )
+        return (params, state), None
+
+    params = params_of(jnp.asarray(kernel0))
+    xs = (jnp.asarray(rows), jnp.asarray(grads, jnp.float32), jnp.asarray(enabled))
+    run = jax.jit(lambda p, xs: jax.lax.scan(body, (p, opt.init(p)), xs)[0])
+    params, state = run(params, xs)
+    return kernel0, np.asarray(params["params"]["input"]["kernel"]), state
+
+
+def test_the_dense_phase_on_the_drawn_rows_is_dense_adam():
+    # 400 steps whose batches draw from a growing range of rows (as a filling memory
+    # does), repeats and disabled steps included; the bound is the rows drawable so far.
+    num_steps = 400
+    rng = np.random.default_rng(5)
+    rows = np.stack([rng.integers(0, min(NUM_ROWS, 4 + t // 2), BATCH) for t in range(num_steps)])
+    rows[::7, 1] = rows[::7, 0]
+    scale = 10.0 ** rng.uniform(-6, 0, (num_steps, BATCH, 1))
+    grads = scale * rng.standard_normal((num_steps, BATCH, WIDTH))
+    enabled = rng.random(num_steps) > 0.1
+    kernel0, dense, dense_state = _dense_steps(rows, grads, enabled, None)
+    bound = lambda count: jnp.minimum(4 + count, NUM_ROWS)  # noqa: E731  >= rows seen so far
+    _, drawn, drawn_state = _dense_steps(rows, grads, enabled, bound)
+    seen = np.unique(rows[enabled])
+    unseen = np.setdiff1d(np.arange(NUM_ROWS), seen)
+    assert len(unseen) > 50  # the test has rows no minibatch drew
+    np.testing.assert_array_equal(drawn[unseen], kernel0[unseen])  # untouched, bit for bit
+    np.testing.assert_array_equal(dense[unseen], kernel0[unseen])
+    # The drawn rows take dense Adam's arithmetic; compiled in other code, a step may
+    # round differently in the last place (about 4e-9 at the kernel's scale of 0.05).
+    np.testing.assert_allclose(drawn, dense, rtol=1e-6, atol=1e-8)
+    assert np.max(np.abs(drawn[seen] - kernel0[seen])) > 1e-2  # and they did move
+    for name in ("mu", "nu"):
+        got, want = getattr(drawn_state.rows, name), getattr(dense_state.rows, name)
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=0, err_msg=name)
+    np.testing.assert_array_equal(drawn_state.rows.last, dense_state.rows.last)
+    assert int(drawn_state.count) == int(dense_state.count) == int(enabled.sum())
+    # The record: each drawn row once, in the order first drawn, nothing from disabled steps.
+    order = np.asarray(drawn_state.drawn.order)
+    count = int(drawn_state.drawn.count)
+    first_drawn = list(dict.fromkeys(rows[enabled].ravel().tolist()))
+    assert order[:count].tolist() == first_drawn
+    assert (order[count:] == NUM_ROWS).all()
+    np.testing.assert_array_equal(np.flatnonzero(drawn_state.drawn.drawn), np.sort(seen))
+
+
+def test_a_bound_too_small_leaves_drawn_rows_behind():
+    # The bound is a promise the trainer keeps (train.optimizers.LazyRows.rows_bound);
+    # this shows that the drawn-rows step depends on it, so the test above tests it.
+    rows = np.tile(np.arange(BATCH * 20).reshape(20, BATCH), (3, 1))
+    grads = np.ones((rows.shape[0], BATCH, WIDTH))
+    enabled = np.ones(rows.shape[0], bool)
+    _, dense, _ = _dense_steps(rows, grads, enabled, None)
+    _, short, _ = _dense_steps(rows, grads, enabled, lambda count: jnp.int32(BATCH))
+    assert np.max(np.abs(short - dense)) > 1e-4
+
+
+def test_drawn_rows_are_rebuilt_from_the_moments():
+    from train.lazy_adam import drawn_from_moments
+
+    mu = np.zeros((2, 5, 3), np.float32)
+    nu = np.zeros((2, 5, 3), np.float32)
+    mu[0, 3, 1], nu[0, 1, 2], mu[1, 4, 0] = 1.0, 2.0, -1.0
+    order, count, drawn = drawn_from_moments(mu, nu)
+    assert count.tolist() == [2, 1]
+    assert order.tolist() == [[1, 3, 5, 5, 5], [4, 5, 5, 5, 5]]
+    assert drawn.tolist() == [[False, True, False, True, False], [False] * 4 + [True]]

@@ -36,6 +36,8 @@ import jaxlib
 import numpy as np
 import optax
 
+from train.lazy_adam import DrawnRows, drawn_from_moments
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -181,9 +183,9 @@ def environment_manifest() -> dict:
     }
 
 
-#: Version of the checkpoint layout. Format 2 is read and migrated (below); any other
-#: version is refused.
-CHECKPOINT_FORMAT = 3
+#: Version of the checkpoint layout. Formats 2 and 3 are read and migrated (below); any
+#: other version is refused.
+CHECKPOINT_FORMAT = 4
 _FORMAT_KEY = "__format__"
 
 
@@ -214,6 +216,27 @@ def _from_format_2(arrays: dict[str, np.ndarray], template_leaves) -> dict[str, 
     return out
 
 
+def _from_format_3(arrays: dict[str, np.ndarray], template_leaves) -> dict[str, np.ndarray]:
+    """Format 3 to 4: the lazy Adam's state gains the rows minibatches have drawn.
+
+    Each missing ``….drawn.{order,count,drawn}`` leaf is rebuilt from the moments beside it
+    (``….rows.mu``, ``….rows.nu``): a row with a nonzero moment has been drawn, and a row
+    with zero moments is one the dense phase may skip or update alike (its step leaves it
+    as it is), so the rebuilt state gives the same numbers.
+    """
+    out = dict(arrays)
+    suffixes = tuple(f".drawn.{field}" for field in DrawnRows._fields)
+    for path, _ in template_leaves:
+        name = jax.tree_util.keystr(path)
+        if name in out or not name.endswith(suffixes):
+            continue
+        prefix = name[: name.rindex(".drawn.")]
+        drawn = drawn_from_moments(out[f"{prefix}.rows.mu"], out[f"{prefix}.rows.nu"])
+        for field, value in zip(DrawnRows._fields, drawn, strict=True):
+            out.setdefault(f"{prefix}.drawn.{field}", value)
+    return out
+
+
 def tree_to_arrays(tree) -> dict[str, np.ndarray]:
     """Flatten a pytree to ``{path: array}`` with named keys (``.params['params']...``).
 
@@ -231,7 +254,9 @@ def arrays_to_tree(template, arrays: dict[str, np.ndarray], source="checkpoint")
     version = int(arrays[_FORMAT_KEY]) if _FORMAT_KEY in arrays else 1
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
     if version == 2:
-        arrays, version = _from_format_2(arrays, leaves), CHECKPOINT_FORMAT
+        arrays, version = _from_format_2(arrays, leaves), 3
+    if version == 3:
+        arrays, version = _from_format_3(arrays, leaves), CHECKPOINT_FORMAT
     if version != CHECKPOINT_FORMAT:
         raise RunFileError(
             f"{source} has format {version}, this version of jaxuav reads format "

@@ -26,7 +26,12 @@ any ``k``. The atoms past ``j = J`` (``(β1/√β2)^J < 1e-10``) are dropped.
 
 * ``c < dense_until`` (1000 with the default betas): the bias corrections spread
   the atoms too widely for two nodes, so the layer takes ordinary dense Adam steps
-  (optax's arithmetic) and every row stays current.
+  (optax's arithmetic) and every row stays current. A row no minibatch has drawn yet
+  has zero moments and a zero gradient, so dense Adam leaves it as it is, bit for bit;
+  given a bound on the rows drawn so far (``rows_bound``), the step updates only the
+  drawn rows (:class:`DrawnRows`), not all ``S``: on a CPU the dense step streams the
+  whole table and both moments through memory, and two processes doing so at once
+  slowed each other down (docs/benchmarks.md, "Both cores").
 * ``dense_until ≤ c ≤ bias_until`` (18 013): row-sparse steps; the quadrature of
   each row's own measure is computed from its ``J`` atoms (the bias corrections
   come from a table over steps).
@@ -70,6 +75,8 @@ QUADRATURE_TOLERANCE = 1e-7
 KERNEL_PATH = ("params", "input", "kernel")
 #: Static phases code can be compiled for (``None``: branch at run time); see phase_starts.
 PHASES = ("dense", "middle", "steady", None)
+#: Drawn rows the dense phase updates per loop iteration (a multiple of the SIMD width).
+DRAWN_BLOCK = 64
 
 
 class RowState(NamedTuple):
@@ -80,10 +87,23 @@ class RowState(NamedTuple):
     last: jax.Array  # [S] int32 step count at which the row's weights and moments are current
 
 
+class DrawnRows(NamedTuple):
+    """The rows of the one-hot kernel some minibatch has drawn, in the order first drawn.
+
+    Only the dense phase reads it: its other rows have zero moments, which dense Adam
+    keeps. Rows drawn while a step is disabled (``enabled`` False) are not recorded.
+    """
+
+    order: jax.Array  # [S] int32 the drawn rows in order; S (no row) past ``count``
+    count: jax.Array  # [] int32 rows drawn
+    drawn: jax.Array  # [S] bool whether each row is among them
+
+
 class LazyAdamState(NamedTuple):
     count: jax.Array  # [] int32 Adam steps applied (optax's count)
     rows: RowState
     head: Any  # optax.adam state of every other leaf, raveled into one vector (ravel_pytree)
+    drawn: DrawnRows
 
 
 class Rows(NamedTuple):
@@ -196,7 +216,13 @@ class LazyAdam:
         )
         head = _head_of(params)
         head = self._head.init(ravel_pytree(head)[0] if self.ravel_head else head)
-        return LazyAdamState(jnp.zeros((), jnp.int32), rows, head)
+        num_rows = kernel.shape[0]
+        drawn = DrawnRows(
+            jnp.full((num_rows,), num_rows, jnp.int32),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros((num_rows,), bool),
+        )
+        return LazyAdamState(jnp.zeros((), jnp.int32), rows, head, drawn)
 
     def read(self, params, state: LazyAdamState, rows, phase_count=None, phase=None) -> Rows:
         """The kernel rows ``rows [R]`` and their moments as dense Adam has them now.
@@ -247,6 +273,7 @@ class LazyAdam:
         phase_count=None,
         phase=None,
         kernel_grad=None,
+        rows_bound=None,
     ):
         """One Adam step; returns ``(params, state)``, both unchanged where ``enabled`` is False.
 
@@ -263,6 +290,11 @@ class LazyAdam:
           phase: static; see :meth:`read`.
           kernel_grad: with ``phase="dense"``, the dense ``[S, H]`` gradient of the kernel
             in place of ``row_grads`` (then ``current`` and ``row_grads`` are unused).
+          rows_bound: with ``phase="dense"`` and no ``kernel_grad``, an upper bound
+            (unbatched under a vmap) on the distinct rows all minibatches so far, this
+            one included, have drawn; the step then updates those rows alone (the same
+            numbers: every other row keeps zero moments). A bound that is too small
+            leaves drawn rows behind.
         """
         count = state.count + (1 if enabled is True else jnp.asarray(enabled, jnp.int32))
         c = state.count if phase_count is None else jnp.asarray(phase_count, jnp.int32)
@@ -273,34 +305,26 @@ class LazyAdam:
         kernel = _get(params, KERNEL_PATH)
         stored = (kernel, state.rows.mu, state.rows.nu, state.rows.last)
 
-        def dense(_):
-            if kernel_grad is not None:
-                grad = kernel_grad
-            else:
-                grad = jnp.zeros_like(kernel).at[rows].add(row_grads)
-            moments = optax.ScaleByAdamState(state.count, state.rows.mu, state.rows.nu)
-            adam = optax.scale_by_adam(self.b1, self.b2, self.eps)
-            update, moments = adam.update(grad, moments)
-            new_kernel = optax.apply_updates(kernel, -self.learning_rate * update)
-            last = jnp.full_like(state.rows.last, count)
-            return gated(enabled, (new_kernel, moments.mu, moments.nu, last), stored)
-
-        def sparse(_):
-            summed = sum_duplicate_rows(rows, row_grads)
-            new_rows = (*self._row_step(current, summed, count), jnp.full_like(rows, count))
-            if enabled is not True:
-                # A disabled step keeps what was stored, not the caught-up values.
-                new_rows = gated(enabled, new_rows, tuple(x[rows] for x in stored))
-            return tuple(x.at[rows].set(r) for x, r in zip(stored, new_rows, strict=True))
-
-        if phase == "dense":
-            kernel, mu, nu, last = dense(None)
-        elif phase in ("middle", "steady"):
-            kernel, mu, nu, last = sparse(None)
+        drawn = state.drawn
+        if phase == "dense" and rows_bound is not None and kernel_grad is None:
+            drawn = _record_drawn(drawn, rows, enabled)
+            step = (rows, row_grads, count, enabled, drawn, rows_bound)
+            kernel, mu, nu, last = self._drawn_rows_step(*step, stored)
         else:
-            kernel, mu, nu, last = jax.lax.cond(c < self.dense_until, dense, sparse, None)
+            dense = functools.partial(
+                self._dense_step, state, stored, rows, row_grads, kernel_grad, count, enabled
+            )
+            sparse = functools.partial(
+                self._sparse_step, stored, rows, current, row_grads, count, enabled
+            )
+            if phase == "dense":
+                kernel, mu, nu, last = dense(None)
+            elif phase in ("middle", "steady"):
+                kernel, mu, nu, last = sparse(None)
+            else:
+                kernel, mu, nu, last = jax.lax.cond(c < self.dense_until, dense, sparse, None)
         params = _set(_with_head(params, head), KERNEL_PATH, kernel)
-        state = LazyAdamState(count, RowState(mu, nu, last), head_state)
+        state = LazyAdamState(count, RowState(mu, nu, last), head_state, drawn)
         if phase is not None:
             # The caller of a static phase brings every row up to date after the step at
             # bias_until (phase_starts): a branch here would copy the kernel on every step.
@@ -313,6 +337,60 @@ class LazyAdam:
             lambda: self.materialize(params, state, c + 1),
             lambda: (params, state),
         )
+
+    def _dense_step(self, state, stored, rows, row_grads, kernel_grad, count, enabled, _):
+        """optax's Adam on the dense gradient: ``(kernel, mu, nu, last)``."""
+        kernel = stored[0]
+        if kernel_grad is not None:
+            grad = kernel_grad
+        else:
+            grad = jnp.zeros_like(kernel).at[rows].add(row_grads)
+        moments = optax.ScaleByAdamState(state.count, state.rows.mu, state.rows.nu)
+        adam = optax.scale_by_adam(self.b1, self.b2, self.eps)
+        update, moments = adam.update(grad, moments)
+        new_kernel = optax.apply_updates(kernel, -self.learning_rate * update)
+        last = jnp.full_like(state.rows.last, count)
+        return gated(enabled, (new_kernel, moments.mu, moments.nu, last), stored)
+
+    def _sparse_step(self, stored, rows, current, row_grads, count, enabled, _):
+        """Adam on the minibatch's rows alone: ``(kernel, mu, nu, last)``."""
+        summed = sum_duplicate_rows(rows, row_grads)
+        new_rows = (*self._row_step(current, summed, count), jnp.full_like(rows, count))
+        if enabled is not True:
+            # A disabled step keeps what was stored, not the caught-up values.
+            new_rows = gated(enabled, new_rows, tuple(x[rows] for x in stored))
+        return tuple(x.at[rows].set(r) for x, r in zip(stored, new_rows, strict=True))
+
+    def _drawn_rows_step(self, rows, row_grads, count, enabled, drawn, rows_bound, stored):
+        """Dense Adam's step on the drawn rows: ``(kernel, mu, nu, last)``, ``[S, …]`` each.
+
+        The drawn rows are updated in blocks of :data:`DRAWN_BLOCK`, as many blocks as
+        ``rows_bound`` needs (an unbatched trip count keeps the loop a loop under vmap,
+        updating the table in place). A row's gradient is its summed minibatch gradient,
+        or 0; every drawn row takes optax's arithmetic, as under dense Adam.
+        """
+        num_rows = stored[0].shape[0]
+        summed = sum_duplicate_rows(rows, row_grads)  # [B, H]
+        bound = jnp.minimum(jnp.asarray(rows_bound, jnp.int32), num_rows)
+        num_blocks = (bound + DRAWN_BLOCK - 1) // DRAWN_BLOCK
+
+        def block(i, tables):
+            slots = i * DRAWN_BLOCK + jnp.arange(DRAWN_BLOCK, dtype=jnp.int32)
+            block_rows = jnp.where(slots < drawn.count, drawn.order[slots], num_rows)  # [K]
+            safe = jnp.minimum(block_rows, num_rows - 1)
+            old = tuple(t[safe] for t in tables)
+            in_batch = block_rows[:, None] == rows[None, :]  # [K, B]
+            grad = jnp.where(
+                jnp.any(in_batch, axis=1)[:, None], summed[jnp.argmax(in_batch, axis=1)], 0.0
+            )
+            new = gated(enabled, self._row_step(Rows(*old), grad, count), old)
+            # The slots past the drawn rows name row S: their writes are dropped.
+            return tuple(
+                t.at[block_rows].set(n, mode="drop") for t, n in zip(tables, new, strict=True)
+            )
+
+        tables = jax.lax.fori_loop(0, num_blocks, block, tuple(stored[:3]))
+        return (*tables, jnp.full_like(stored[3], count))
 
     def _head_step(self, head_params, head_grads, head_state):
         """optax's Adam step on the head: ``(new head params, new head state)``."""
@@ -417,6 +495,34 @@ def adam_step(param, grad, mu, nu, count, learning_rate, b1, b2, eps):
     nu_hat = nu / (1 - b2**count).astype(nu.dtype)
     update = mu_hat / (jnp.sqrt(nu_hat) + eps)
     return param + (-learning_rate) * update, mu, nu
+
+
+def _record_drawn(drawn: DrawnRows, rows, enabled) -> DrawnRows:
+    """``drawn`` with the rows ``rows [B]`` of an enabled step added, each once."""
+    num_rows = drawn.drawn.shape[0]
+    b = jnp.arange(rows.shape[0])
+    earlier = (rows[:, None] == rows[None, :]) & (b[None, :] < b[:, None])  # [B, B]
+    new = ~drawn.drawn[rows] & ~jnp.any(earlier, axis=1) & jnp.asarray(enabled)
+    slots = drawn.count + jnp.cumsum(new.astype(jnp.int32)) - 1
+    order = drawn.order.at[jnp.where(new, slots, num_rows)].set(rows, mode="drop")
+    flags = drawn.drawn.at[jnp.where(new, rows, num_rows)].set(True, mode="drop")
+    return DrawnRows(order, drawn.count + jnp.sum(new, dtype=jnp.int32), flags)
+
+
+def drawn_from_moments(mu, nu) -> DrawnRows:
+    """The rows with a nonzero moment, as :class:`DrawnRows` (numpy; any leading axes).
+
+    For a state written without the drawn rows (checkpoint format 3): every row a
+    minibatch drew has a nonzero moment, unless all its gradients were 0, and then the
+    dense step leaves it as it is either way. ``mu``, ``nu``: ``[..., S, H]``.
+    """
+    mu, nu = np.asarray(mu), np.asarray(nu)
+    drawn = np.any((mu != 0) | (nu != 0), axis=-1)  # [..., S]
+    num_rows = drawn.shape[-1]
+    count = np.sum(drawn, axis=-1, dtype=np.int32)
+    order = np.argsort(~drawn, axis=-1, kind="stable").astype(np.int32)  # drawn rows first
+    order = np.where(np.arange(num_rows) < count[..., None], order, num_rows).astype(np.int32)
+    return DrawnRows(order, count, drawn)
 
 
 def gated(enabled, new, old):

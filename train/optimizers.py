@@ -221,25 +221,36 @@ class LazyRows:
         return q_from_input_rows(params, rows)[0]
 
     def learn(self, params, target_params, state, batch, discount, enabled, count, phase):
-        if phase == "dense":
-            # The dense phase is optax's Adam on the dense gradient, as adam_dense.
-            loss, grads = jax.value_and_grad(self.loss.of_params)(
-                params, target_params, batch, discount
-            )
-            kernel_grad = grads["params"]["input"]["kernel"]
-            params, state = self.opt.apply(
-                params, state, batch.obs, None, None, grads, enabled, count, phase, kernel_grad
-            )
-            return params, state, loss
         current = self.opt.read(params, state, batch.obs, count, phase)
         next_rows = lambda: self.opt.read(params, state, batch.next_obs, count, phase).kernel  # noqa: E731
         loss, row_grads, head_grads = _row_loss_and_grads(
             self.loss, params, target_params, current.kernel, next_rows, batch, discount
         )
         params, state = self.opt.apply(
-            params, state, batch.obs, current, row_grads, head_grads, enabled, count, phase
+            params,
+            state,
+            batch.obs,
+            current,
+            row_grads,
+            head_grads,
+            enabled,
+            count,
+            phase,
+            rows_bound=self.rows_bound(count, batch.obs.shape[0]),
         )
         return params, state, loss
+
+    @staticmethod
+    def rows_bound(count, batch_size: int):
+        """The most distinct rows the minibatches up to Adam step ``count`` can have drawn.
+
+        The trainer stores one transition per step and learns on every step from the
+        one whose transition fills the memory to a batch (``train.learner.learn_count``),
+        so a minibatch at count ``c`` draws from at most ``c + batch_size`` transitions
+        ever stored. Unbatched, as ``count`` is. A carry moved to a later count
+        (``train.learner.continue_at``) only loosens it.
+        """
+        return count + batch_size
 
     def up_to_date(self, params, state, count, phase):
         return self.opt.materialize(params, state, count, phase)
@@ -286,5 +297,5 @@ def with_adam_count(opt_state, count: int):
     if isinstance(opt_state, LazyAdamState):
         head = jax.tree.map(set_count, opt_state.head, is_leaf=is_adam)
         rows = opt_state.rows._replace(last=jnp.full_like(opt_state.rows.last, count))
-        return LazyAdamState(jnp.full_like(opt_state.count, count), rows, head)
+        return LazyAdamState(jnp.full_like(opt_state.count, count), rows, head, opt_state.drawn)
     return jax.tree.map(set_count, opt_state, is_leaf=is_adam)
