@@ -297,5 +297,5 @@ def with_adam_count(opt_state, count: int):
     if isinstance(opt_state, LazyAdamState):
         head = jax.tree.map(set_count, opt_state.head, is_leaf=is_adam)
         rows = opt_state.rows._replace(last=jnp.full_like(opt_state.rows.last, count))
-        return LazyAdamState(jnp.full_like(opt_state.count, count), rows, head, opt_state.drawn)
+        return opt_state._replace(count=jnp.full_like(opt_state.count, count), rows=rows, head=head)
     return jax.tree.map(set_count, opt_state, is_leaf=is_adam)
