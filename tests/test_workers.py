@@ -74,3 +74,30 @@ def test_a_refused_run_stops_the_workers_it_started_and_writes_nothing(tmp_path_
     assert not any(tmp_path.iterdir())
     assert _processes_naming(token) == []  # the worker it started is gone, not orphaned
     assert not list(temp.glob("jaxuav-compile-*"))  # and so is the directory it made
+
+
+_LEAVING = """
+import sys, jax
+from train import workers
+index = {"worker": 1, "process": 0}.get(sys.argv[1])
+if index is not None:  # process `index` of a two-process run
+    jax.process_count, jax.process_index = (lambda: 2), (lambda: index)
+jax.distributed.shutdown = lambda: sys.stdout.write("barrier ")
+sys.stdout.write("log ")  # block-buffered: lost if the worker left without a flush
+workers.leave_if_placed_worker()
+sys.stdout.write("teardown")
+"""
+
+
+@pytest.mark.parametrize("process", ["worker", "process 0", "not placed"])
+def test_only_a_placed_worker_leaves_early_and_flushes_its_log(process):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    env.pop("PYTHONUNBUFFERED", None)
+    env.pop(workers.SHARE_DIR_ENV, None)
+    if process != "not placed":
+        env[workers.SHARE_DIR_ENV] = "/nonexistent"  # only its presence is read
+    cmd = [sys.executable, "-c", _LEAVING, process.split()[0]]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    # A worker waits at process 0's barrier, then exits without running what follows.
+    assert done.stdout == ("log barrier " if process == "worker" else "log teardown")

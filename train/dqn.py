@@ -398,3 +398,4 @@ def _main(args, given: set[str], t0) -> dict:
 
 if __name__ == "__main__":
     main()
+    workers.leave_if_placed_worker()

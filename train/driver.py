@@ -292,9 +292,9 @@ def _train_loop(
             if finished is not None:
                 write(*finished, rotate)
                 rotate = True
-        new = sharding.to_host(new)
+        new, host_carry = sharding.to_host((new, carry))  # one gather across processes
         parts.append(new)
-        finished = (done, new, sharding.to_host(carry))
+        finished = (done, new, host_carry)
         done += chunk
     if finished is not None:
         write(*finished, rotate)

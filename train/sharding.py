@@ -99,9 +99,32 @@ def place(tree, mesh: Mesh | None):
 
 def to_host(tree):
     """Whole numpy arrays on every process (a gather when the run spans processes)."""
-    if jax.process_count() > 1:
+    if jax.process_count() == 1:
+        return jax.tree.map(np.asarray, jax.device_get(tree))
+    leaves, treedef = jax.tree.flatten(tree)
+    if not all(_seed_sharded(x) for x in leaves):
         return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
-    return jax.tree.map(np.asarray, jax.device_get(tree))
+    # One program gathers every leaf. process_allgather compiles one per leaf and waits
+    # for each leaf's data before it compiles the next, so after a chunk it compiled
+    # ~20 small programs while every core sat idle; this one compiles at the call,
+    # while the chunk that makes its input still runs.
+    replicated = [x.sharding.update(spec=P()) for x in leaves]
+    gathered = jax.jit(_identity, out_shardings=replicated)(leaves)
+    return jax.tree.unflatten(treedef, [np.asarray(x.addressable_data(0)) for x in gathered])
+
+
+def _identity(x):
+    return x  # module level, so that jit's cache finds the gather compiled before
+
+
+def _seed_sharded(x) -> bool:
+    """An array over several processes' devices (as :func:`place` and :func:`per_device`
+    make them); ``process_allgather`` concatenates the others across processes."""
+    return (
+        isinstance(x, jax.Array)
+        and isinstance(x.sharding, NamedSharding)
+        and not x.is_fully_addressable
+    )
 
 
 def is_writer() -> bool:

@@ -156,6 +156,27 @@ def start(argv: list[str], num_seeds: int | None) -> Placement | None:
     return placement
 
 
+def leave_if_placed_worker() -> None:
+    """End a worker of the default placement whose run succeeded, without its teardown.
+
+    Call it once ``main`` has returned. Process 0 waits for its workers' exit status
+    before it exits, and a worker's interpreter teardown (JAX's buffers, threads and
+    modules) took about half a second after the run's last barrier. The worker wrote
+    nothing but its log, which is flushed here. Process 0, a process started by hand
+    with ``--coordinator`` and a worker whose run failed exit as usual.
+    """
+    if os.environ.get(SHARE_DIR_ENV) is None:
+        return
+    import jax  # only a placed worker, which has imported it, gets here
+
+    if jax.process_count() < 2 or jax.process_index() == 0:
+        return
+    jax.distributed.shutdown()  # the barrier process 0 waits at before it exits
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
+
+
 def _accelerator_installed() -> bool:
     """Whether a JAX GPU or TPU plugin is installed (then the default backend is not the CPU)."""
     import importlib.metadata
