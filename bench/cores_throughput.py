@@ -15,9 +15,13 @@ the one-seed run of the same checkout, run just before it):
   ``train.dqn`` ran before it used the cores by default);
 * ``seeds1_one_thread_checkout`` and ``seedsS_default_checkout`` (with ``--checkout
   DIR``): the reference and the default placement run from another checkout of the
-  repository (an earlier revision), in the same interleaving.
+  repository (an earlier revision), in the same interleaving;
+* ``seedsS_independent`` (with ``--independent``): S one-seed runs under
+  ``PJRT_NPROC=1`` started at once (``--seed 0 .. S-1``), sharing nothing, as one would
+  use the cores without the placement (:func:`timed_together`).
 
     python bench/cores_throughput.py                  # paper preset, 100 episodes, S = 2
+    python bench/cores_throughput.py --skip-one-device --independent --repeats 5
     python bench/cores_throughput.py --seeds 8 --episodes 50
     python bench/cores_throughput.py --skip-one-device --repeats 2   # best of 2, interleaved
     git worktree add /tmp/before REV && python bench/cores_throughput.py --checkout /tmp/before
@@ -88,6 +92,50 @@ def timed_run(
     }
 
 
+def timed_together(count: int, episodes: int, chunk: int) -> dict:
+    """Wall seconds of ``count`` one-seed runs of the command started at once.
+
+    Each runs ``--seed k`` under ``PJRT_NPROC=1`` into its own directory and shares
+    nothing with the others: every process compiles its own programs, all at once, and
+    writes its own files. ``wall_s`` is the last one's exit.
+    """
+    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
+    env.update(PYTHONPATH=str(ROOT), JAX_LOG_COMPILES="1", PJRT_NPROC="1")
+    with tempfile.TemporaryDirectory() as out:
+        procs, logs = [], []
+        start = time.perf_counter()
+        for k in range(count):
+            cmd = [sys.executable, "-m", "train.dqn", "--preset", "paper", "--seeds", "1"]
+            cmd += ["--seed", str(k), "--episodes", str(episodes), "--chunk-episodes", str(chunk)]
+            cmd += ["--no-reference", "--no-plot", "--no-progress", "--out", out]
+            logs.append(tempfile.TemporaryFile())
+            cmd += ["--name", f"run{k}"]
+            procs.append(
+                subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=logs[-1])
+            )
+        ends = [None] * count
+        while None in ends:
+            for k, proc in enumerate(procs):
+                if ends[k] is None and proc.poll() is not None:
+                    ends[k] = time.perf_counter() - start
+            time.sleep(0.01)
+        stderr = []
+        for proc, log in zip(procs, logs, strict=True):
+            log.seek(0)
+            stderr.append(log.read().decode())
+            if proc.returncode != 0:
+                raise SystemExit(f"a one-seed run failed:\n{stderr[-1][-3000:]}")
+    compiles = [(name, float(sec)) for name, sec in COMPILED.findall(stderr[0])]
+    return {
+        "wall_s": max(ends),
+        "wall_s_each_process": ends,
+        "xla_compile_s_process_0": sum(sec for _, sec in compiles),
+        "xla_compile_s_over_1s": [[name, sec] for name, sec in compiles if sec > 1.0],
+        "chunk_end_s": [],
+        "start_up_s": None,
+    }
+
+
 def _revision(checkout: Path) -> str:
     return subprocess.run(
         ["git", "-C", str(checkout), "rev-parse", "HEAD"], capture_output=True, text=True
@@ -112,6 +160,11 @@ def main(argv=None) -> dict:
     p.add_argument("--skip-one-device", action="store_true")
     p.add_argument("--checkout", type=Path, help="also time the reference from this checkout")
     p.add_argument(
+        "--independent",
+        action="store_true",
+        help="also time --seeds one-seed runs started at once, sharing nothing",
+    )
+    p.add_argument(
         "--repeats",
         type=int,
         default=1,
@@ -134,14 +187,18 @@ def main(argv=None) -> dict:
         checkout = args.checkout.resolve()
         settings.append(("seeds1_one_thread_checkout", 1, {"PJRT_NPROC": "1"}, [], checkout))
         settings.append((f"seeds{args.seeds}_default_checkout", args.seeds, {}, [], checkout))
+    if args.independent:
+        settings.append((f"seeds{args.seeds}_independent", args.seeds, None, [], ROOT))
     runs = {name: [] for name, *_ in settings}
     # Interleaved (one of each setting, then again), so that a slow spell of a shared
     # machine falls on every setting rather than on one.
     for _ in range(args.repeats):
         for name, seeds, extra_env, flags, root in settings:
-            runs[name].append(
-                timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags, root)
-            )
+            if extra_env is None:  # the independent runs
+                timed = timed_together(seeds, args.episodes, args.chunk_episodes)
+            else:
+                timed = timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags, root)
+            runs[name].append(timed)
     rows = []
     for name, seeds, *_ in settings:
         fastest = min(runs[name], key=lambda timed: timed["wall_s"])
