@@ -4,9 +4,10 @@ Runs the command of docs/benchmarks.md ("Both cores") in a fresh process per set
 and prints JSON with steps/s = seeds x episodes x steps per episode / wall time, the
 seconds process 0 spent in XLA compilation (``JAX_LOG_COMPILES``, with each program
 over a second named) and when each chunk ended (from process 0's progress bar). Each
-row is a setting's fastest run; ``ratio_of_medians`` compares the median runs instead, and
+row is a setting's fastest run; ``ratio_of_medians`` compares the median runs instead,
 ``ratio_median_of_rounds`` is the median over the rounds of each round's ratio (against
-the one-seed run of the same checkout, run just before it):
+the one-seed run of the same checkout, run just before it) and ``ratio_of_totals`` the
+throughput over all rounds (every run's steps over every run's seconds):
 
 * ``seeds1_one_thread``: ``--seeds 1`` under ``PJRT_NPROC=1`` (the reference);
 * ``seedsS_default``: ``--seeds S`` with the default placement (one single-threaded
@@ -223,6 +224,12 @@ def main(argv=None) -> dict:
             for r, t in zip(runs[ref], runs[row["setting"]], strict=True)
         ]
         row["ratio_per_round"] = pairs
+        # The throughput over all rounds: every run's steps over every run's seconds.
+        row["ratio_of_totals"] = (
+            row["seeds"]
+            * sum(r["wall_s"] for r in runs[ref])
+            / sum(t["wall_s"] for t in runs[row["setting"]])
+        )
         row["ratio_median_of_rounds"] = statistics.median(pairs)
     import jax
 
