@@ -12,8 +12,8 @@ gradient step differs from the unsharded one in the last bits, so it is not used
 
 Across hosts, :func:`initialize` wraps ``jax.distributed.initialize``; the mesh
 then spans every process's devices, each process computes only its own seeds,
-and :func:`to_host` gathers whole arrays (``process_allgather``) so process 0
-can write the one run directory.
+and :func:`to_host` gathers whole arrays (one replicating program for a whole tree)
+so process 0 can write the one run directory.
 """
 
 from __future__ import annotations

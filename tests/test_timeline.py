@@ -1,0 +1,30 @@
+"""bench/timeline.py's spans, read from the events of a run's processes."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+import timeline  # noqa: E402
+
+
+def test_the_spans_name_the_worker_lag_the_gathers_and_the_tail():
+    process_0 = [
+        [0.0, "interpreter start"],
+        [2.0, "program 1 start"],
+        [3.0, "program 1 end"],
+        [3.5, "program 2 start"],
+        [10.0, "program 2 end"],
+        [10.0, "to_host start"],
+        [25.0, "to_host end"],
+        [25.5, "to_host start"],
+        [38.0, "to_host end"],
+        [39.0, "exit"],
+    ]
+    worker = [[0.2, "interpreter start"], [3.1, "program 1 end"], [10.7, "program 2 end"]]
+    spans = timeline.spans({"wall_s": 39.5, "events": [process_0, worker]})
+    assert spans["worker_lag_s"] == 0.7
+    assert spans["gathers_s"] == [15.0, 12.5]
+    assert spans["tail_s"] == 1.5
+    assert spans["programs_ready_s"][1] == {"program 1 end": 3.1, "program 2 end": 10.7}
+    alone = timeline.spans({"wall_s": 39.5, "events": [process_0]})
+    assert "worker_lag_s" not in alone
