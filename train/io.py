@@ -45,8 +45,8 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a fsynced temporary file and a rename.
+def atomic_write(path: Path, write) -> None:
+    """Call ``write(f)`` on a temporary file, fsync it and rename it over ``path``.
 
     The file gets the mode an ordinary ``open`` would give it (0666 less the umask), not
     the 0600 of a temporary file, so colleagues on a shared filesystem can read a run.
@@ -56,7 +56,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     try:
         os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -71,16 +71,19 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         os.close(dir_fd)
 
 
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_write`)."""
+    atomic_write(path, lambda f: f.write(data))
+
+
 def atomic_write_json(path: Path, obj) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
 def atomic_write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    import io
-
-    buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
-    atomic_write_bytes(path, buffer.getvalue())
+    """``np.savez`` to ``path`` atomically, straight into the file (a checkpoint of two
+    paper seeds is 62 MB; a copy in memory first touched twice that again)."""
+    atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
 class RunFileError(ValueError):
