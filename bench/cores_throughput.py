@@ -52,6 +52,29 @@ CHUNK_END = re.compile(rb"\] (\d+)/\d+ episodes ")
 INIT_COMPILE = b"Compiling jit(init_from_key_data)"
 
 
+def command(seeds: int, episodes: int, chunk: int, out, *flags: str) -> list[str]:
+    """The benchmark's ``python -m train.dqn`` command line, writing run ``run`` under ``out``."""
+    cmd = [sys.executable, "-m", "train.dqn", "--preset", "paper", "--seeds", str(seeds)]
+    cmd += ["--episodes", str(episodes), "--chunk-episodes", str(chunk), "--no-reference"]
+    return [*cmd, "--no-plot", "--out", str(out), "--name", "run", *flags]
+
+
+def command_env(root: Path, **extra: str) -> dict:
+    """This environment for the command from checkout ``root``: no thread or XLA setting
+    of its own, JAX's compilations logged, and ``extra``."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
+    return {**env, "PYTHONPATH": str(root), "JAX_LOG_COMPILES": "1", **extra}
+
+
+def _compilations(stderr: str) -> dict:
+    """Process 0's seconds in XLA compilation, from its ``JAX_LOG_COMPILES`` lines."""
+    compiles = [(name, float(sec)) for name, sec in COMPILED.findall(stderr)]
+    return {
+        "xla_compile_s_process_0": sum(sec for _, sec in compiles),
+        "xla_compile_s_over_1s": [[name, sec] for name, sec in compiles if sec > 1.0],
+    }
+
+
 def timed_run(
     seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str], root: Path = ROOT
 ) -> dict:
@@ -62,12 +85,9 @@ def timed_run(
     ``start_up_s``: seconds to process 0's first compilation of the init program (read
     when a block of its stderr arrives, so a little late).
     """
-    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
-    env.update(extra_env, PYTHONPATH=str(root), JAX_LOG_COMPILES="1")
+    env = command_env(root, **extra_env)
     with tempfile.TemporaryDirectory() as out:
-        cmd = [sys.executable, "-m", "train.dqn", "--preset", "paper", "--seeds", str(seeds)]
-        cmd += ["--episodes", str(episodes), "--chunk-episodes", str(chunk), "--no-reference"]
-        cmd += ["--no-plot", "--out", out, "--name", "run", *flags]
+        cmd = command(seeds, episodes, chunk, out, *flags)
         start = time.perf_counter()
         proc = subprocess.Popen(
             cmd, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
@@ -83,11 +103,9 @@ def timed_run(
         wall = time.perf_counter() - start
         if proc.wait() != 0:
             raise SystemExit(f"{' '.join(cmd)} failed:\n{stderr.decode()[-3000:]}")
-    compiles = [(name, float(sec)) for name, sec in COMPILED.findall(stderr.decode())]
     return {
         "wall_s": wall,
-        "xla_compile_s_process_0": sum(sec for _, sec in compiles),
-        "xla_compile_s_over_1s": [[name, sec] for name, sec in compiles if sec > 1.0],
+        **_compilations(stderr.decode()),
         "chunk_end_s": [[done, t] for done, t in ends],
         "start_up_s": started,
     }
@@ -100,17 +118,15 @@ def timed_together(count: int, episodes: int, chunk: int) -> dict:
     nothing with the others: every process compiles its own programs, all at once, and
     writes its own files. ``wall_s`` is the last one's exit.
     """
-    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
-    env.update(PYTHONPATH=str(ROOT), JAX_LOG_COMPILES="1", PJRT_NPROC="1")
+    env = command_env(ROOT, PJRT_NPROC="1")
     with tempfile.TemporaryDirectory() as out:
         procs, logs = [], []
         start = time.perf_counter()
         for k in range(count):
-            cmd = [sys.executable, "-m", "train.dqn", "--preset", "paper", "--seeds", "1"]
-            cmd += ["--seed", str(k), "--episodes", str(episodes), "--chunk-episodes", str(chunk)]
-            cmd += ["--no-reference", "--no-plot", "--no-progress", "--out", out]
+            # Each its own seed into its own directory (the last --name wins).
+            flags = ("--seed", str(k), "--no-progress", "--name", f"run{k}")
+            cmd = command(1, episodes, chunk, out, *flags)
             logs.append(tempfile.TemporaryFile())
-            cmd += ["--name", f"run{k}"]
             procs.append(
                 subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=logs[-1])
             )
@@ -126,12 +142,10 @@ def timed_together(count: int, episodes: int, chunk: int) -> dict:
             stderr.append(log.read().decode())
             if proc.returncode != 0:
                 raise SystemExit(f"a one-seed run failed:\n{stderr[-1][-3000:]}")
-    compiles = [(name, float(sec)) for name, sec in COMPILED.findall(stderr[0])]
     return {
         "wall_s": max(ends),
         "wall_s_each_process": ends,
-        "xla_compile_s_process_0": sum(sec for _, sec in compiles),
-        "xla_compile_s_over_1s": [[name, sec] for name, sec in compiles if sec > 1.0],
+        **_compilations(stderr[0]),
         "chunk_end_s": [],
         "start_up_s": None,
     }

@@ -26,10 +26,11 @@ import argparse
 import json
 import os
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
+
+from cores_throughput import command, command_env  # the same command, from bench/
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -95,13 +96,11 @@ def run(seeds: int, episodes: int, chunk: int, root: Path) -> dict:
         for d in (site, events, out):
             d.mkdir()
         (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
-        env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS")}
-        env.update(PYTHONPATH=f"{site}{os.pathsep}{root}", JAXUAV_TIMELINE_DIR=str(events))
+        env = command_env(root, JAXUAV_TIMELINE_DIR=str(events))
+        env["PYTHONPATH"] = f"{site}{os.pathsep}{root}"
         if seeds == 1:
             env["PJRT_NPROC"] = "1"
-        cmd = [sys.executable, "-m", "train.dqn", "--preset", "paper", "--seeds", str(seeds)]
-        cmd += ["--episodes", str(episodes), "--chunk-episodes", str(chunk), "--no-reference"]
-        cmd += ["--no-plot", "--no-progress", "--out", str(out), "--name", "run"]
+        cmd = command(seeds, episodes, chunk, out, "--no-progress")
         start = time.time()
         done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
         wall = time.time() - start

@@ -102,7 +102,7 @@ def to_host(tree):
     if jax.process_count() == 1:
         return jax.tree.map(np.asarray, jax.device_get(tree))
     leaves, treedef = jax.tree.flatten(tree)
-    if not all(_seed_sharded(x) for x in leaves):
+    if not all(_across_processes(x) for x in leaves):
         return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
     # One program gathers every leaf. process_allgather compiles one per leaf and waits
     # for each leaf's data before it compiles the next, so after a chunk it compiled
@@ -117,7 +117,7 @@ def _identity(x):
     return x  # module level, so that jit's cache finds the gather compiled before
 
 
-def _seed_sharded(x) -> bool:
+def _across_processes(x) -> bool:
     """An array over several processes' devices (as :func:`place` and :func:`per_device`
     make them); ``process_allgather`` concatenates the others across processes."""
     return (
