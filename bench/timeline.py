@@ -7,13 +7,17 @@
 Runs the command of docs/benchmarks.md ("Both cores") once, with a ``sitecustomize``
 module on ``PYTHONPATH`` that every process of the run loads (the workers inherit the
 environment). It records when the interpreter started and, from ``train``'s own modules,
-each call of a compiled program (the first call of each compiles it, or loads process 0's),
+each call of a compiled program (the first call of each compiles it, or loads process 0's,
+unless it was compiled ahead: ``train.compile_share.SharedProgram.compile``, recorded too),
 each gather (``train.sharding.to_host``), each chunk's files (``train.driver._write_chunk``)
 and the interpreter's exit. Prints JSON: every process's events in seconds from the
 command's start, and the spans docs/benchmarks.md reads:
 
 * ``programs_ready_s``: when each process's first call of each program returned;
-* ``worker_lag_s``: how much later than process 0 the worker had the chunk program;
+* ``programs_compiled_ahead_s``: when each process had each program it compiled (or
+  loaded) ahead of its first call;
+* ``worker_lag_s``: how much later than process 0 the worker made its first call of the
+  chunk program;
 * ``gathers_s``: each gather's seconds on process 0, from its call (the chunk it waits
   for was just dispatched) to its return;
 * ``tail_s``: from process 0's last gather to the command's exit (the last chunk's files,
@@ -25,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import tempfile
 import time
@@ -66,6 +71,12 @@ def _programs(module):
             out = inner(*args)
             mark(f"program {number} end")
             return out
+        if hasattr(inner, "compile"):  # a program compiled ahead of its first call
+            def compile(*args):
+                mark(f"program {number} compile start")
+                inner.compile(*args)
+                mark(f"program {number} compile end")
+            call.compile = compile
         return call
     module.compiled_first_by_process_0 = wrap
 class _Finder(importlib.abc.MetaPathFinder):
@@ -116,17 +127,22 @@ def _events(path: Path, start: float) -> list:
     return [[round(float(t) - start, 4), event] for t, event in rows]
 
 
+def _program_events(events: list, end: str) -> dict:
+    """``{"program N <end>": seconds}``; ``end`` is ``"end"`` (first call) or ``"compile end"``."""
+    pattern = re.compile(rf"program \d+ {end}")
+    return {e: t for t, e in events if pattern.fullmatch(e)}
+
+
 def spans(timeline: dict) -> dict:
     """The spans of the module's docstring, from :func:`run`'s events."""
-    ready = [
-        {e: t for t, e in events if e.startswith("program") and e.endswith("end")}
-        for events in timeline["events"]
-    ]
+    ready = [_program_events(events, "end") for events in timeline["events"]]
+    compiled = [_program_events(events, "compile end") for events in timeline["events"]]
     process_0 = timeline["events"][0]
     starts = [t for t, e in process_0 if e == "to_host start"]
     ends = [t for t, e in process_0 if e == "to_host end"]
     out = {
         "programs_ready_s": ready,
+        "programs_compiled_ahead_s": compiled,
         "gathers_s": [round(b - a, 4) for a, b in zip(starts, ends, strict=True)],
         "tail_s": round(timeline["wall_s"] - ends[-1], 4),
     }

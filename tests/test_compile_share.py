@@ -39,10 +39,28 @@ PROCESS = textwrap.dedent(
 
     fn = compile_share.compiled_first_by_process_0(jax.jit(f))
     first, second = fn(x), fn(x)
+    hits_of_fn = len(hits)
+
+    # Compiled ahead from abstract arguments, then called: one compilation (or load).
+    compiles = []
+
+    def on_duration(event, _, **__):
+        if event.endswith("backend_compile_duration"):
+            compiles.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(on_duration)
+    ahead = compile_share.compiled_first_by_process_0(jax.jit(lambda c: f(c) * 2.0))
+    single = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    ahead.compile(jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=single))
+    compiled_ahead = len(compiles)
+    doubled = ahead(jax.device_put(x, single))  # committed, as the driver's carry is
     print(json.dumps({
         "enabled": enabled,
         "device": jax.local_devices()[0].id,
-        "cache_hits": len(hits),
+        "cache_hits": hits_of_fn,
+        "ahead_hits": len(hits) - hits_of_fn,
+        "ahead_compiles": [compiled_ahead, len(compiles)],
+        "ahead_doubles": bool(np.array_equal(doubled, 2.0 * first)),
         "bits": np.asarray(first).tobytes().hex(),
         "again": bool(np.array_equal(first, second)),
     }))
@@ -51,7 +69,7 @@ PROCESS = textwrap.dedent(
 )
 
 
-def test_process_1_loads_the_program_process_0_compiled(tmp_path):
+def test_process_1_loads_the_programs_process_0_compiled(tmp_path):
     share = tmp_path / "share"
     share.mkdir()
     env = {
@@ -72,6 +90,13 @@ def test_process_1_loads_the_program_process_0_compiled(tmp_path):
     assert other["cache_hits"] == 1  # process 1 loaded it, once
     assert other["bits"] == first["bits"] and first["again"] and other["again"]
     assert (share / "cache").is_dir() and (share / "program-1.compiled").exists()
+    # A program compiled ahead: compiled by process 0, loaded by process 1, each once,
+    # and the call after it finds it in memory.
+    assert first["ahead_hits"] == 0 and other["ahead_hits"] == 1
+    # (JAX times a load from the cache as a backend compile too.)
+    assert first["ahead_compiles"] == [1, 1] and other["ahead_compiles"] == [1, 1]
+    assert first["ahead_doubles"] and other["ahead_doubles"]
+    assert (share / "program-2.compiled").exists()
 
 
 def test_a_process_that_was_not_placed_compiles_as_before(monkeypatch):

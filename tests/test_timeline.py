@@ -20,11 +20,18 @@ def test_the_spans_name_the_worker_lag_the_gathers_and_the_tail():
         [38.0, "to_host end"],
         [39.0, "exit"],
     ]
-    worker = [[0.2, "interpreter start"], [3.1, "program 1 end"], [10.7, "program 2 end"]]
+    worker = [
+        [0.2, "interpreter start"],
+        [2.5, "program 2 compile start"],
+        [9.0, "program 2 compile end"],
+        [10.5, "program 1 end"],
+        [10.7, "program 2 end"],
+    ]
     spans = timeline.spans({"wall_s": 39.5, "events": [process_0, worker]})
     assert spans["worker_lag_s"] == 0.7
     assert spans["gathers_s"] == [15.0, 12.5]
     assert spans["tail_s"] == 1.5
-    assert spans["programs_ready_s"][1] == {"program 1 end": 3.1, "program 2 end": 10.7}
+    assert spans["programs_ready_s"][1] == {"program 1 end": 10.5, "program 2 end": 10.7}
+    assert spans["programs_compiled_ahead_s"] == [{}, {"program 2 compile end": 9.0}]
     alone = timeline.spans({"wall_s": 39.5, "events": [process_0]})
     assert "worker_lag_s" not in alone

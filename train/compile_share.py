@@ -64,28 +64,44 @@ def compiled_first_by_process_0(fn):
     Process 0 compiles it (the compilation writes the cache) and then marks it done;
     another process lowers it, waits for the mark and compiles it, which loads process
     0's executable. Later calls are ``fn``'s own. Without sharing, ``fn`` itself.
+    The returned :class:`SharedProgram` can also be compiled ahead of its first call,
+    from abstract arguments.
     """
     if not active():
         return fn
     _state["programs"] += 1
     # Every process wraps the same programs in the same order, so the count names them.
-    mark = _state["dir"] / f"program-{_state['programs']}.compiled"
-    compiled = False
+    return SharedProgram(fn, _state["dir"] / f"program-{_state['programs']}.compiled")
 
-    def call(*args):
-        nonlocal compiled
-        if not compiled:
-            lowered = fn.lower(*args)
-            if jax.process_index() == 0:
-                lowered.compile()
-                mark.touch()
-            else:
-                _wait_for(mark)
-                lowered.compile()
-            compiled = True  # fn's call below finds the executable in memory
-        return fn(*args)
 
-    return call
+class SharedProgram:
+    """A jitted function that every process of the placement compiles once, on process 0."""
+
+    def __init__(self, fn, mark: Path):
+        self._fn, self._mark, self._compiled = fn, mark, False
+
+    def compile(self, *args) -> None:
+        """Compile for ``args`` (arrays, or ``jax.ShapeDtypeStruct``s with their shardings).
+
+        A process other than 0 waits here for process 0's executable. Compiled from
+        abstract arguments equal to a later call's, the call finds the executable in
+        memory; from others, that call compiles (or loads) its own, and nothing else
+        changes.
+        """
+        if self._compiled:
+            return
+        lowered = self._fn.lower(*args)
+        if jax.process_index() == 0:
+            lowered.compile()
+            self._mark.touch()
+        else:
+            _wait_for(self._mark)
+            lowered.compile()
+        self._compiled = True
+
+    def __call__(self, *args):
+        self.compile(*args)
+        return self._fn(*args)  # finds the executable in memory
 
 
 def _wait_for(mark: Path) -> None:

@@ -109,6 +109,11 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
         if mesh is None:
             carry = jitted_init(key_data)
         else:
+            if compile_share.active() and seeds_per_call is not None:
+                # The chunk program first: a worker then loads it while process 0
+                # compiles the init program, instead of after process 0 has both.
+                local = _local_call_arguments(init_from_key_data, key_data, mesh, seeds_per_call)
+                jitted_run.compile(*local)
             carry = sharding.per_device(
                 jitted_init, mesh, sharding.place(np.asarray(key_data), mesh)
             )
@@ -129,6 +134,29 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
         return sharding.per_device(device_run, mesh, carry, first)
 
     return init_seeds, run_seeds
+
+
+def _local_call_arguments(init_from_key_data, key_data, mesh, seeds_per_call: int):
+    """The abstract ``(carry, first)`` of one chunk call on this process's first device.
+
+    Shapes, dtypes, weak types and shardings as :func:`train.sharding.per_device` and
+    :func:`_in_groups` hand them to the chunk program, so that a program compiled from
+    them is the one the call finds.
+    """
+    local_seeds = key_data.shape[0] // mesh.size
+    keys = jax.ShapeDtypeStruct(
+        (min(seeds_per_call, local_seeds), *key_data.shape[1:]), key_data.dtype
+    )
+    carry = jax.eval_shape(jax.vmap(init_from_key_data), keys)
+    device = sharding.seed_sharding(mesh).addressable_devices_indices_map((mesh.size,))
+    single = jax.sharding.SingleDeviceSharding(next(iter(device)))
+
+    def placed(leaf):
+        return jax.ShapeDtypeStruct(
+            leaf.shape, leaf.dtype, sharding=single, weak_type=leaf.weak_type
+        )
+
+    return jax.tree.map(placed, carry), jax.ShapeDtypeStruct((), jnp.int32)
 
 
 def _in_groups(fn, size: int):
