@@ -57,10 +57,11 @@ def _timed(module, name):
         return out
     setattr(module, name, call)
 def _programs(module):
-    first_by_0 = module.compiled_first_by_process_0
+    name = "compiled_once" if hasattr(module, "compiled_once") else "compiled_first_by_process_0"
+    wrapped = getattr(module, name)
     count = [0]
-    def wrap(fn):
-        inner, calls = first_by_0(fn), [0]
+    def wrap(fn, *args, **kwargs):
+        inner, calls = wrapped(fn, *args, **kwargs), [0]
         count[0] += 1
         number = count[0]
         def call(*args):
@@ -71,14 +72,21 @@ def _programs(module):
             out = inner(*args)
             mark(f"program {number} end")
             return out
-        if hasattr(inner, "compile"):  # a program compiled ahead of its first call
-            def compile(*args):
-                mark(f"program {number} compile start")
-                inner.compile(*args)
-                mark(f"program {number} compile end")
+        def compile(*args):  # a program compiled ahead of its first call
+            mark(f"program {number} compile start")
+            inner.compile(*args)
+            mark(f"program {number} compile end")
+        def compile_if_owner(*args):
+            if jax_process_index() == inner.owner:
+                compile(*args)
+        if hasattr(inner, "compile"):
             call.compile = compile
+        if hasattr(inner, "compile_if_owner"):
+            call.compile_if_owner = compile_if_owner
         return call
-    module.compiled_first_by_process_0 = wrap
+    setattr(module, name, wrap)
+def jax_process_index():
+    return sys.modules["jax"].process_index()
 class _Finder(importlib.abc.MetaPathFinder):
     def find_spec(self, fullname, path, target=None):
         if fullname not in _WRAPPED and fullname != "train.compile_share":

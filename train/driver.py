@@ -100,9 +100,10 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
         jax.vmap(lambda carry, first: run(carry, chunk, first, episodes=episodes), (0, None)),
         donate_argnums=0,
     )
-    # The default placement's worker processes load process 0's executables.
-    jitted_init = compile_share.compiled_first_by_process_0(jitted_init)
-    jitted_run = compile_share.compiled_first_by_process_0(jitted_run)
+    # The default placement compiles each program in one process, for all: the chunk
+    # program in process 0 and, meanwhile, the init program in a worker.
+    jitted_init = compile_share.compiled_once(jitted_init, by=1)
+    jitted_run = compile_share.compiled_once(jitted_run, by=0)
 
     def init_seeds(keys):
         key_data = jax.random.key_data(keys)
@@ -110,10 +111,12 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
             carry = jitted_init(key_data)
         else:
             if compile_share.active() and seeds_per_call is not None:
-                # The chunk program first: a worker then loads it while process 0
-                # compiles the init program, instead of after process 0 has both.
-                local = _local_call_arguments(init_from_key_data, key_data, mesh, seeds_per_call)
-                jitted_run.compile(*local)
+                # Each program's owner compiles it now, so the two compile at once.
+                init_args, run_args = _local_call_arguments(
+                    init_from_key_data, key_data, mesh, seeds_per_call
+                )
+                jitted_init.compile_if_owner(init_args)
+                jitted_run.compile_if_owner(*run_args)
             carry = sharding.per_device(
                 jitted_init, mesh, sharding.place(np.asarray(key_data), mesh)
             )
@@ -137,26 +140,26 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
 
 
 def _local_call_arguments(init_from_key_data, key_data, mesh, seeds_per_call: int):
-    """The abstract ``(carry, first)`` of one chunk call on this process's first device.
+    """The abstract arguments of the init call and of one chunk call on this process.
 
-    Shapes, dtypes, weak types and shardings as :func:`train.sharding.per_device` and
-    :func:`_in_groups` hand them to the chunk program, so that a program compiled from
-    them is the one the call finds.
+    ``(key_data, (carry, first))``: shapes, dtypes, weak types and shardings as
+    :func:`train.sharding.per_device` and :func:`_in_groups` hand them to the programs
+    on this process's first device, so that a program compiled from them is the one
+    the call finds.
     """
+    devices = sharding.seed_sharding(mesh).addressable_devices_indices_map((mesh.size,))
+    single = jax.sharding.SingleDeviceSharding(next(iter(devices)))
+
+    def placed(leaf, seeds):
+        shape = (seeds, *leaf.shape[1:])
+        return jax.ShapeDtypeStruct(shape, leaf.dtype, sharding=single, weak_type=leaf.weak_type)
+
     local_seeds = key_data.shape[0] // mesh.size
-    keys = jax.ShapeDtypeStruct(
-        (min(seeds_per_call, local_seeds), *key_data.shape[1:]), key_data.dtype
-    )
+    keys = placed(key_data, local_seeds)
+    per_call = min(seeds_per_call, local_seeds)
     carry = jax.eval_shape(jax.vmap(init_from_key_data), keys)
-    device = sharding.seed_sharding(mesh).addressable_devices_indices_map((mesh.size,))
-    single = jax.sharding.SingleDeviceSharding(next(iter(device)))
-
-    def placed(leaf):
-        return jax.ShapeDtypeStruct(
-            leaf.shape, leaf.dtype, sharding=single, weak_type=leaf.weak_type
-        )
-
-    return jax.tree.map(placed, carry), jax.ShapeDtypeStruct((), jnp.int32)
+    carry = jax.tree.map(lambda leaf: placed(leaf, per_call), carry)
+    return keys, (carry, jax.ShapeDtypeStruct((), jnp.int32))
 
 
 def _in_groups(fn, size: int):
