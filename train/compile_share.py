@@ -144,22 +144,21 @@ def _pid_file(directory: Path, process: int) -> Path:
     return directory / f"process-{process}.pid"
 
 
+@contextlib.contextmanager
 def _writing_the_cache():
     """A context in which this process writes JAX's persistent cache, as process 0 does."""
     from jax._src import distributed
 
     state = distributed.global_state
     real = state.process_id
-
-    @contextlib.contextmanager
-    def as_process_0():
-        state.process_id = 0  # the one check (jax._src.compiler._cache_write) that reads it
-        try:
-            yield
-        finally:
-            state.process_id = real
-
-    return as_process_0() if _state["owners"] and real != 0 else contextlib.nullcontext()
+    if not _state["owners"] or real == 0:
+        yield
+        return
+    state.process_id = 0  # the one check (jax._src.compiler._cache_write) that reads it
+    try:
+        yield
+    finally:
+        state.process_id = real
 
 
 def _cache_writable_by_workers() -> bool:
