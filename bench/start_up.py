@@ -30,8 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from cores_throughput import _cpu_model, _revision, command, command_env
-from timeline import SITECUSTOMIZE
+from cores_throughput import _cpu_model, _revision, command
+from timeline import recorded
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,15 +42,7 @@ LIMIT_S = 300.0
 def start_up(seeds: int, root: Path) -> float:
     """Seconds from the command's start until each of its processes dispatched a chunk."""
     with tempfile.TemporaryDirectory() as scratch:
-        site, events, out = (Path(scratch) / d for d in ("site", "events", "out"))
-        for d in (site, events, out):
-            d.mkdir()
-        (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
-        env = command_env(root, JAXUAV_TIMELINE_DIR=str(events))
-        env["PYTHONPATH"] = f"{site}{os.pathsep}{root}"
-        if seeds == 1:
-            env["PJRT_NPROC"] = "1"
-        cmd = command(seeds, 100, 50, out, "--no-progress")
+        cmd, env, events = recorded(seeds, 100, 50, root, Path(scratch))
         log = Path(scratch) / "stderr"
         with log.open("w") as stderr:
             start = time.time()

@@ -108,18 +108,24 @@ atexit.register(mark, "exit")
 """
 
 
+def recorded(seeds: int, episodes: int, chunk: int, root: Path, scratch: Path):
+    """``(cmd, env, events)``: the command from ``root``, run with :data:`SITECUSTOMIZE`,
+    its environment, and the directory where each of its processes logs its events."""
+    site, events, out = (scratch / d for d in ("site", "events", "out"))
+    for d in (site, events, out):
+        d.mkdir()
+    (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
+    env = command_env(root, JAXUAV_TIMELINE_DIR=str(events))
+    env["PYTHONPATH"] = f"{site}{os.pathsep}{root}"
+    if seeds == 1:
+        env["PJRT_NPROC"] = "1"
+    return command(seeds, episodes, chunk, out, "--no-progress"), env, events
+
+
 def run(seeds: int, episodes: int, chunk: int, root: Path) -> dict:
     """One run of the command from ``root``; the events of each of its processes."""
     with tempfile.TemporaryDirectory() as scratch:
-        site, events, out = (Path(scratch) / d for d in ("site", "events", "out"))
-        for d in (site, events, out):
-            d.mkdir()
-        (site / "sitecustomize.py").write_text(SITECUSTOMIZE)
-        env = command_env(root, JAXUAV_TIMELINE_DIR=str(events))
-        env["PYTHONPATH"] = f"{site}{os.pathsep}{root}"
-        if seeds == 1:
-            env["PJRT_NPROC"] = "1"
-        cmd = command(seeds, episodes, chunk, out, "--no-progress")
+        cmd, env, events = recorded(seeds, episodes, chunk, root, Path(scratch))
         start = time.time()
         done = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)
         wall = time.time() - start
