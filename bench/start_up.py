@@ -68,11 +68,11 @@ def _wait_until_training(events: Path, processes: int, run, start: float) -> flo
     """When the last of ``processes`` logged its first gather; ``None`` if it never did."""
     while run.poll() is None and time.time() - start < LIMIT_S:
         firsts = []
-        for path in events.iterdir():
-            lines = path.read_text().splitlines()
-            firsts += [float(line.split()[0]) for line in lines if line.endswith("to_host start")][
-                :1
+        for path in events.iterdir():  # a line still being written lacks the event
+            gathers = [
+                line for line in path.read_text().splitlines() if line.endswith(" to_host start")
             ]
+            firsts += [float(gathers[0].split()[0])] if gathers else []
         if len(firsts) == processes:
             return max(firsts)
         time.sleep(0.05)
