@@ -41,6 +41,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import rounds  # bench/rounds.py, beside this script
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -167,6 +169,17 @@ def _cpu_model() -> str | None:
     return names[0] if names else None
 
 
+def round_order(settings: list, round_index: int) -> list:
+    """The settings in the order round ``round_index`` runs them: as given in even rounds,
+    reversed in odd ones.
+
+    Interleaved, so that a slow spell of a shared machine falls on every setting rather
+    than on one; alternated, so that a steady drift over the rounds does not favour the
+    setting that always runs first.
+    """
+    return list(settings) if round_index % 2 == 0 else list(settings)[::-1]
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=2)
@@ -205,10 +218,8 @@ def main(argv=None) -> dict:
     if args.independent:
         settings.append((f"seeds{args.seeds}_independent", args.seeds, None, [], ROOT))
     runs = {name: [] for name, *_ in settings}
-    # Interleaved (one of each setting, then again), so that a slow spell of a shared
-    # machine falls on every setting rather than on one.
-    for _ in range(args.repeats):
-        for name, seeds, extra_env, flags, root in settings:
+    for round_index in range(args.repeats):
+        for name, seeds, extra_env, flags, root in round_order(settings, round_index):
             if extra_env is None:  # the independent runs
                 timed = timed_together(seeds, args.episodes, args.chunk_episodes)
             else:
@@ -245,6 +256,11 @@ def main(argv=None) -> dict:
             / sum(t["wall_s"] for t in runs[row["setting"]])
         )
         row["ratio_median_of_rounds"] = statistics.median(pairs)
+        if args.repeats > 1:
+            refs = [r["wall_s"] for r in runs[ref]]
+            walls = [t["wall_s"] for t in runs[row["setting"]]]
+            interval = rounds.bootstrap_interval(refs, walls, row["seeds"])
+            row["ratio_of_totals_ci95"] = list(interval)
     import jax
 
     report = {
