@@ -13,8 +13,8 @@ This pools the rounds of several files and prints:
   replacement, each with its reference run), fixed seed, so the same files give the
   same interval;
 * ``ratio_per_round`` with its standard deviation, beside ``reference_self_sd``: the
-  standard deviation of the ratio between the reference's runs in consecutive rounds,
-  the same command timed against itself. Where the two are alike, the spread of single
+  standard deviation of the ratio between the reference's runs in consecutive rounds of
+  a file, the same command timed against itself. Where the two are alike, the spread of single
   rounds is the machine's, not the code's.
 """
 
@@ -53,12 +53,14 @@ def bootstrap_interval(
     return float(low), float(high)
 
 
-def reference_self_sd(reference_s) -> float:
-    """Standard deviation of the ratio of consecutive reference runs: how far the same
-    command moves between rounds."""
-    if len(reference_s) < 3:
+def reference_self_sd(reference_s_by_report: list[list[float]]) -> float:
+    """Standard deviation of the ratio of consecutive reference runs within each report:
+    how far the same command moves between rounds (runs of two reports are not paired)."""
+    consecutive = [
+        b / a for runs in reference_s_by_report for a, b in zip(runs[:-1], runs[1:], strict=True)
+    ]
+    if len(consecutive) < 2:
         raise ValueError("at least three reference runs are needed")
-    consecutive = [b / a for a, b in zip(reference_s[:-1], reference_s[1:], strict=True)]
     return statistics.stdev(consecutive)
 
 
@@ -89,7 +91,9 @@ def pooled(reports: list[dict], setting: str) -> dict:
         "ratio_median_of_rounds": statistics.median(per_round),
         "rounds_below_1_8": sum(ratio < 1.8 for ratio in per_round),
         "ratio_per_round_sd": statistics.stdev(per_round),
-        "reference_self_sd": reference_self_sd(reference),
+        "reference_self_sd": reference_self_sd(
+            [paired_walls([report], setting)[0] for report in reports]
+        ),
         "ratio_per_round": per_round,
     }
 

@@ -59,7 +59,7 @@ def test_pooled_rounds_over_files(tmp_path):
     assert stats["ratio_of_totals"] == pytest.approx(2 * 218.0 / 238.0)
     assert stats["ratio_per_round"][3] == pytest.approx(2 * 44.0 / 50.0)
     assert stats["rounds_below_1_8"] == sum(r < 1.8 for r in stats["ratio_per_round"])
-    consecutive = [50 / 40, 45 / 50, 44 / 45, 39 / 44]
+    consecutive = [50 / 40, 45 / 50, 39 / 44]  # not 44 / 45: two files' runs
     assert stats["reference_self_sd"] == pytest.approx(statistics.stdev(consecutive))
 
 
