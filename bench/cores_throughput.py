@@ -6,7 +6,7 @@ seconds process 0 spent in XLA compilation (``JAX_LOG_COMPILES``, with each prog
 over a second named) and when each chunk ended (from process 0's progress bar). Each
 row is a setting's fastest run; ``ratio_of_medians`` compares the median runs instead,
 ``ratio_median_of_rounds`` is the median over the rounds of each round's ratio (against
-the one-seed run of the same checkout, run just before it) and ``ratio_of_totals`` the
+the one-seed run of the same checkout in the same round) and ``ratio_of_totals`` the
 throughput over all rounds (every run's steps over every run's seconds):
 
 * ``seeds1_one_thread``: ``--seeds 1`` under ``PJRT_NPROC=1`` (the reference);
