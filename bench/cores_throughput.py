@@ -159,6 +159,14 @@ def _revision(checkout: Path) -> str:
     ).stdout.strip()
 
 
+def checkout_root(checkout: Path) -> Path:
+    """``--checkout``'s directory, resolved; exits naming the flag if it is no checkout
+    of this repository."""
+    if not (checkout / "train" / "dqn.py").is_file():
+        raise SystemExit(f"--checkout {checkout}: not a checkout of this repository")
+    return checkout.resolve()
+
+
 def _cpu_model() -> str | None:
     """The CPU's model name (Linux), e.g. ``"AMD EPYC"``; ``None`` where it is not known."""
     try:
@@ -210,9 +218,7 @@ def main(argv=None) -> dict:
     if args.repeats < 1:
         raise SystemExit(f"--repeats {args.repeats} is out of range: allowed an integer >= 1")
     if args.checkout is not None:
-        if not (args.checkout / "train" / "dqn.py").is_file():
-            raise SystemExit(f"--checkout {args.checkout}: not a checkout of this repository")
-        checkout = args.checkout.resolve()
+        checkout = checkout_root(args.checkout)
         settings.append(("seeds1_one_thread_checkout", 1, {"PJRT_NPROC": "1"}, [], checkout))
         settings.append((f"seeds{args.seeds}_default_checkout", args.seeds, {}, [], checkout))
     if args.independent:
@@ -249,16 +255,11 @@ def main(argv=None) -> dict:
             for r, t in zip(runs[ref], runs[row["setting"]], strict=True)
         ]
         row["ratio_per_round"] = pairs
-        # The throughput over all rounds: every run's steps over every run's seconds.
-        row["ratio_of_totals"] = (
-            row["seeds"]
-            * sum(r["wall_s"] for r in runs[ref])
-            / sum(t["wall_s"] for t in runs[row["setting"]])
-        )
+        refs = [r["wall_s"] for r in runs[ref]]
+        walls = [t["wall_s"] for t in runs[row["setting"]]]
+        row["ratio_of_totals"] = rounds.ratio_of_totals(refs, walls, row["seeds"])
         row["ratio_median_of_rounds"] = statistics.median(pairs)
         if args.repeats > 1:
-            refs = [r["wall_s"] for r in runs[ref]]
-            walls = [t["wall_s"] for t in runs[row["setting"]]]
             interval = rounds.bootstrap_interval(refs, walls, row["seeds"])
             row["ratio_of_totals_ci95"] = list(interval)
     import jax

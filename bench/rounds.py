@@ -64,23 +64,22 @@ def reference_self_sd(reference_s_by_report: list[list[float]]) -> float:
     return statistics.stdev(consecutive)
 
 
-def paired_walls(reports: list[dict], setting: str) -> tuple[list[float], list[float], int]:
-    """The reference's and ``setting``'s wall seconds, round by round over ``reports``,
+def report_walls(report: dict, setting: str) -> tuple[list[float], list[float], int]:
+    """The reference's and ``setting``'s wall seconds, round by round, in one report,
     and the setting's seeds."""
-    reference, walls, seeds = [], [], None
-    for report in reports:
-        rows = {row["setting"]: row for row in report["results"]}
-        if REFERENCE not in rows or setting not in rows:
-            raise ValueError(f"a report lacks setting {REFERENCE!r} or {setting!r}")
-        reference += rows[REFERENCE]["wall_s_every_run"]
-        walls += rows[setting]["wall_s_every_run"]
-        seeds = rows[setting]["seeds"]
-    return reference, walls, seeds
+    rows = {row["setting"]: row for row in report["results"]}
+    if REFERENCE not in rows or setting not in rows:
+        raise ValueError(f"a report lacks setting {REFERENCE!r} or {setting!r}")
+    reference, row = rows[REFERENCE], rows[setting]
+    return reference["wall_s_every_run"], row["wall_s_every_run"], row["seeds"]
 
 
 def pooled(reports: list[dict], setting: str) -> dict:
     """Every statistic of the module docstring, for ``setting`` over ``reports``' rounds."""
-    reference, walls, seeds = paired_walls(reports, setting)
+    per_report = [report_walls(report, setting) for report in reports]
+    reference = [s for ref, _, _ in per_report for s in ref]
+    walls = [s for _, runs, _ in per_report for s in runs]
+    seeds = per_report[-1][2]
     per_round = [seeds * r / t for r, t in zip(reference, walls, strict=True)]
     low, high = bootstrap_interval(reference, walls, seeds)
     return {
@@ -91,9 +90,7 @@ def pooled(reports: list[dict], setting: str) -> dict:
         "ratio_median_of_rounds": statistics.median(per_round),
         "rounds_below_1_8": sum(ratio < 1.8 for ratio in per_round),
         "ratio_per_round_sd": statistics.stdev(per_round),
-        "reference_self_sd": reference_self_sd(
-            [paired_walls([report], setting)[0] for report in reports]
-        ),
+        "reference_self_sd": reference_self_sd([ref for ref, _, _ in per_report]),
         "ratio_per_round": per_round,
     }
 

@@ -30,7 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cores_throughput import _cpu_model, _revision, command
+from cores_throughput import _cpu_model, _revision, checkout_root, command
 from timeline import recorded
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,10 +88,7 @@ def main(argv=None) -> dict:
         raise SystemExit(f"--repeats {args.repeats}: allowed >= 1")
     settings = {"seeds1_one_thread": (1, ROOT), "seeds2_default": (2, ROOT)}
     if args.checkout is not None:
-        root = args.checkout.resolve()
-        if not (root / "train" / "dqn.py").is_file():
-            raise SystemExit(f"--checkout {args.checkout}: not a checkout of this repository")
-        settings["seeds2_default_checkout"] = (2, root)
+        settings["seeds2_default_checkout"] = (2, checkout_root(args.checkout))
     runs = {name: [] for name in settings}
     for _ in range(args.repeats):
         for name, (seeds, root) in settings.items():

@@ -35,7 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cores_throughput import command, command_env  # the same command, from bench/
+from cores_throughput import _revision, checkout_root, command, command_env  # from bench/
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -173,14 +173,9 @@ def main(argv=None) -> dict:
     p.add_argument("--chunk-episodes", type=int, default=50)
     p.add_argument("--checkout", type=Path, help="run the command from this checkout")
     args = p.parse_args(argv)
-    root = ROOT if args.checkout is None else args.checkout.resolve()
-    if not (root / "train" / "dqn.py").is_file():
-        raise SystemExit(f"--checkout {args.checkout}: not a checkout of this repository")
+    root = ROOT if args.checkout is None else checkout_root(args.checkout)
     timeline = run(args.seeds, args.episodes, args.chunk_episodes, root)
-    revision = subprocess.run(
-        ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True
-    ).stdout.strip()
-    report = {"benchmark": "timeline", "seeds": args.seeds, "revision": revision}
+    report = {"benchmark": "timeline", "seeds": args.seeds, "revision": _revision(root)}
     report.update(spans(timeline), **timeline)
     print(json.dumps(report, indent=2))
     return report

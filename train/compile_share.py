@@ -151,7 +151,7 @@ def _writing_the_cache():
 
     state = distributed.global_state
     real = state.process_id
-    if real == 0:  # a worker owns a program only where _cache_writable_by_workers() held
+    if real == 0:  # process 0 writes the cache as it is
         yield
         return
     state.process_id = 0  # the one check (jax._src.compiler._cache_write) that reads it
