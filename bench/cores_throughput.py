@@ -21,10 +21,16 @@ throughput over all rounds (every run's steps over every run's seconds):
   ``PJRT_NPROC=1`` started at once (``--seed 0 .. S-1``), sharing nothing, as one would
   use the cores without the placement (:func:`timed_together`).
 
+With ``--counters`` each command runs under ``perf stat`` (``bench/counters.py``): every
+run gains its CPU seconds, the cores it used, its mean core clock and its instructions
+per cycle, and each row the medians of those and, round by round, its clock and IPC
+against the reference run of the same round (``clock_ratio_per_round``).
+
     python bench/cores_throughput.py                  # paper preset, 100 episodes, S = 2
     python bench/cores_throughput.py --skip-one-device --independent --repeats 5
     python bench/cores_throughput.py --seeds 8 --episodes 50
     python bench/cores_throughput.py --skip-one-device --repeats 2   # best of 2, interleaved
+    python bench/cores_throughput.py --skip-one-device --repeats 10 --counters
     git worktree add /tmp/before REV && python bench/cores_throughput.py --checkout /tmp/before
 """
 
@@ -41,7 +47,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import rounds  # bench/rounds.py, beside this script
+import counters  # bench/counters.py and bench/rounds.py, beside this script
+import rounds
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,18 +85,27 @@ def _compilations(stderr: str) -> dict:
 
 
 def timed_run(
-    seeds: int, episodes: int, chunk: int, extra_env: dict, flags: list[str], root: Path = ROOT
+    seeds: int,
+    episodes: int,
+    chunk: int,
+    extra_env: dict,
+    flags: list[str],
+    root: Path = ROOT,
+    with_counters: bool = False,
 ) -> dict:
     """Wall seconds of one run of the command, process 0's compilations and chunk ends.
 
     ``chunk_end_s``: seconds from the start of the command to the end of each chunk (as
     process 0's progress bar reports it), so the difference of two is one chunk's time.
     ``start_up_s``: seconds to process 0's first compilation of the init program (read
-    when a block of its stderr arrives, so a little late).
+    when a block of its stderr arrives, so a little late). ``with_counters`` runs the
+    command under ``perf stat`` and adds :func:`counters.derived`.
     """
     env = command_env(root, **extra_env)
     with tempfile.TemporaryDirectory() as out:
+        counted = Path(out) / "perf-stat.csv"
         cmd = command(seeds, episodes, chunk, out, *flags)
+        cmd = [*counters.prefix(counted), *cmd] if with_counters else cmd
         start = time.perf_counter()
         proc = subprocess.Popen(
             cmd, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
@@ -105,11 +121,13 @@ def timed_run(
         wall = time.perf_counter() - start
         if proc.wait() != 0:
             raise SystemExit(f"{' '.join(cmd)} failed:\n{stderr.decode()[-3000:]}")
+        counts = counters.parse(counted.read_text()) if with_counters else None
     return {
         "wall_s": wall,
         **_compilations(stderr.decode()),
         "chunk_end_s": [[done, t] for done, t in ends],
         "start_up_s": started,
+        **({} if counts is None else counters.derived(counts, wall)),
     }
 
 
@@ -188,7 +206,7 @@ def round_order(settings: list, round_index: int) -> list:
     return list(settings) if round_index % 2 == 0 else list(settings)[::-1]
 
 
-def main(argv=None) -> dict:
+def _arguments(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--episodes", type=int, default=100)
@@ -206,8 +224,24 @@ def main(argv=None) -> dict:
         default=1,
         help="run the settings this many times, interleaved; each row is the fastest run",
     )
+    p.add_argument(
+        "--counters",
+        action="store_true",
+        help="run each command under perf stat: its CPU time, core clock and IPC",
+    )
     args = p.parse_args(argv)
-    steps = 2000 * args.episodes
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats {args.repeats} is out of range: allowed an integer >= 1")
+    if args.counters and (why := counters.available()) is not None:
+        from train.errors import fail
+
+        fail(f"--counters: {why}")
+    return args
+
+
+def _settings(args) -> list[tuple]:
+    """Each setting's (name, seeds, extra environment, flags, checkout root); an extra
+    environment of ``None`` marks the independent runs."""
     settings = [
         ("seeds1_one_thread", 1, {"PJRT_NPROC": "1"}, [], ROOT),
         (f"seeds{args.seeds}_default", args.seeds, {}, [], ROOT),
@@ -215,22 +249,17 @@ def main(argv=None) -> dict:
     if not args.skip_one_device:
         flags = ["--devices", "1"]
         settings.append((f"seeds{args.seeds}_one_device", args.seeds, {}, flags, ROOT))
-    if args.repeats < 1:
-        raise SystemExit(f"--repeats {args.repeats} is out of range: allowed an integer >= 1")
     if args.checkout is not None:
         checkout = checkout_root(args.checkout)
         settings.append(("seeds1_one_thread_checkout", 1, {"PJRT_NPROC": "1"}, [], checkout))
         settings.append((f"seeds{args.seeds}_default_checkout", args.seeds, {}, [], checkout))
     if args.independent:
         settings.append((f"seeds{args.seeds}_independent", args.seeds, None, [], ROOT))
-    runs = {name: [] for name, *_ in settings}
-    for round_index in range(args.repeats):
-        for name, seeds, extra_env, flags, root in round_order(settings, round_index):
-            if extra_env is None:  # the independent runs
-                timed = timed_together(seeds, args.episodes, args.chunk_episodes)
-            else:
-                timed = timed_run(seeds, args.episodes, args.chunk_episodes, extra_env, flags, root)
-            runs[name].append(timed)
+    return settings
+
+
+def _rows(settings, runs: dict, steps: int, repeats: int) -> list[dict]:
+    """One row per setting: its fastest run, its every run's walls and its ratios."""
     rows = []
     for name, seeds, *_ in settings:
         fastest = min(runs[name], key=lambda timed: timed["wall_s"])
@@ -250,18 +279,51 @@ def main(argv=None) -> dict:
         ref = "seeds1_one_thread" if root == ROOT else "seeds1_one_thread_checkout"
         if row["setting"] == ref:  # the checkout's reference against this checkout's
             ref = "seeds1_one_thread"
-        pairs = [
-            row["seeds"] * r["wall_s"] / t["wall_s"]
-            for r, t in zip(runs[ref], runs[row["setting"]], strict=True)
-        ]
-        row["ratio_per_round"] = pairs
-        refs = [r["wall_s"] for r in runs[ref]]
-        walls = [t["wall_s"] for t in runs[row["setting"]]]
+        pairs = list(zip(runs[ref], runs[row["setting"]], strict=True))
+        row["ratio_per_round"] = [row["seeds"] * r["wall_s"] / t["wall_s"] for r, t in pairs]
+        refs = [r["wall_s"] for r, _ in pairs]
+        walls = [t["wall_s"] for _, t in pairs]
         row["ratio_of_totals"] = rounds.ratio_of_totals(refs, walls, row["seeds"])
-        row["ratio_median_of_rounds"] = statistics.median(pairs)
-        if args.repeats > 1:
+        row["ratio_median_of_rounds"] = statistics.median(row["ratio_per_round"])
+        if repeats > 1:
             interval = rounds.bootstrap_interval(refs, walls, row["seeds"])
             row["ratio_of_totals_ci95"] = list(interval)
+        if all("clock_ghz" in timed for timed in pairs[0]):
+            row.update(_counter_ratios(pairs))
+    return rows
+
+
+def _counter_ratios(pairs) -> dict:
+    """Each round's clock and IPC against the reference run of the same round, and the
+    medians of the setting's counters."""
+    clock = [t["clock_ghz"] / r["clock_ghz"] for r, t in pairs]
+    ipc = [t["ipc"] / r["ipc"] for r, t in pairs]
+    runs = [t for _, t in pairs]
+    return {
+        "clock_ghz_median": statistics.median(t["clock_ghz"] for t in runs),
+        "cores_used_median": statistics.median(t["cores_used"] for t in runs),
+        "ipc_median": statistics.median(t["ipc"] for t in runs),
+        "clock_ratio_per_round": clock,
+        "clock_ratio_median": statistics.median(clock),
+        "ipc_ratio_median": statistics.median(ipc),
+    }
+
+
+def main(argv=None) -> dict:
+    args = _arguments(argv)
+    steps = 2000 * args.episodes
+    settings = _settings(args)
+    runs = {name: [] for name, *_ in settings}
+    for round_index in range(args.repeats):
+        for name, seeds, extra_env, flags, root in round_order(settings, round_index):
+            if extra_env is None:  # the independent runs
+                timed = timed_together(seeds, args.episodes, args.chunk_episodes)
+            else:
+                timed = timed_run(
+                    seeds, args.episodes, args.chunk_episodes, extra_env, flags, root, args.counters
+                )
+            runs[name].append(timed)
+    rows = _rows(settings, runs, steps, args.repeats)
     import jax
 
     report = {
@@ -272,6 +334,7 @@ def main(argv=None) -> dict:
         "cpu": _cpu_model(),
         "jax": jax.__version__,
         "repeats": args.repeats,
+        "counters": args.counters,
         "revision": _revision(ROOT),
         "checkout_revision": _revision(args.checkout) if args.checkout else None,
         "results": rows,

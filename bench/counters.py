@@ -1,0 +1,80 @@
+"""A command's CPU time, core clock and instructions, from Linux ``perf stat``.
+
+Used by ``bench/cores_throughput.py --counters``. ``perf stat`` counts every thread of
+the command and of the processes it starts (the workers included), in counting mode,
+which costs the command next to nothing. From its three counts:
+
+* ``cpu_s``: CPU seconds of all those threads (``task-clock``);
+* ``cores_used``: ``cpu_s`` over the command's wall seconds;
+* ``clock_ghz``: core cycles per CPU second, the clock the cores ran at on average
+  while the command ran on them (a virtual machine's counters give the host core's);
+* ``ipc``: instructions per cycle.
+
+Two busy cores may run at a lower clock than one busy core beside an idle one, and
+nothing in a program changes that; ``clock_ratio`` in the benchmark's rows is that
+loss.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+EVENTS = ("task-clock", "cycles", "instructions")
+
+
+def available() -> str | None:
+    """``None`` if ``perf stat`` counts :data:`EVENTS` here, else why not (one line)."""
+    if shutil.which("perf") is None:
+        return "perf is not on PATH (Debian's package linux-perf)"
+    probe = subprocess.run(
+        ["perf", "stat", "-x", ",", "-e", ",".join(EVENTS), "true"],
+        capture_output=True,
+        text=True,
+    )
+    try:
+        parse(probe.stderr)
+    except ValueError as err:
+        return f"perf stat cannot count here: {err}"
+    return None
+
+
+def prefix(out: Path) -> list[str]:
+    """The command line that runs a command under ``perf stat``, its counts to ``out``."""
+    return ["perf", "stat", "-x", ",", "-o", str(out), "-e", ",".join(EVENTS), "--"]
+
+
+def parse(text: str) -> dict[str, float]:
+    """The counts of ``perf stat -x ,`` output: ``task-clock`` in ms, the others as counts.
+
+    Raises ValueError if an event is missing or was not counted (``<not supported>``,
+    ``<not counted>``: a machine without those counters).
+    """
+    counts = {}
+    for line in text.splitlines():
+        fields = line.split(",")
+        if len(fields) < 3 or line.startswith("#"):
+            continue
+        event = fields[2].split(":")[0]
+        if event in EVENTS:
+            try:
+                counts[event] = float(fields[0])
+            except ValueError:
+                raise ValueError(f"{event} was {fields[0]}") from None
+    missing = [event for event in EVENTS if event not in counts]
+    if missing:
+        raise ValueError(f"no count of {', '.join(missing)}")
+    return counts
+
+
+def derived(counts: dict[str, float], wall_s: float) -> dict[str, float]:
+    """The module docstring's statistics of one run, from :func:`parse`'s counts."""
+    cpu_s = counts["task-clock"] / 1e3
+    return {
+        "cpu_s": cpu_s,
+        "cores_used": cpu_s / wall_s,
+        "clock_ghz": counts["cycles"] / cpu_s / 1e9,
+        "ipc": counts["instructions"] / counts["cycles"],
+        "instructions": counts["instructions"],
+    }

@@ -1,0 +1,71 @@
+"""bench/counters.py and ``bench/cores_throughput.py --counters``: perf stat's counts,
+what they give, and the line a machine without perf gets."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+sys.path.insert(0, str(BENCH))
+import cores_throughput  # noqa: E402
+import counters  # noqa: E402
+
+#: ``perf stat -x , -e task-clock,cycles,instructions`` as perf 6.1 writes it.
+COUNTED = """# started on Mon Dec 21 21:40:02 2026
+
+61.58,msec,task-clock,61575973,100.00,0.983,CPUs utilized
+3311741,,cycles,61575973,100.00,0.054,GHz
+794478,,instructions,61575973,100.00,0.24,insn per cycle
+"""
+
+
+def test_parse_reads_each_event():
+    counts = counters.parse(COUNTED)
+    assert counts == {"task-clock": 61.58, "cycles": 3311741.0, "instructions": 794478.0}
+
+
+def test_parse_refuses_an_event_not_counted_or_missing():
+    unsupported = COUNTED.replace("3311741,,cycles", "<not supported>,,cycles")
+    with pytest.raises(ValueError, match="cycles was <not supported>"):
+        counters.parse(unsupported)
+    with pytest.raises(ValueError, match="no count of instructions"):
+        counters.parse("\n".join(COUNTED.splitlines()[:-1]))
+
+
+def test_derived_statistics():
+    counts = {"task-clock": 30_000.0, "cycles": 1.05e11, "instructions": 2.1e11}
+    stats = counters.derived(counts, wall_s=20.0)
+    assert stats["cpu_s"] == pytest.approx(30.0)
+    assert stats["cores_used"] == pytest.approx(1.5)
+    assert stats["clock_ghz"] == pytest.approx(3.5)
+    assert stats["ipc"] == pytest.approx(2.0)
+
+
+def test_counter_ratios_pair_each_round_with_its_reference():
+    def run(clock, ipc):
+        return {"clock_ghz": clock, "ipc": ipc, "cores_used": 1.9}
+
+    pairs = [(run(3.6, 2.0), run(3.42, 1.9)), (run(3.5, 2.0), run(3.5, 2.0))]
+    ratios = cores_throughput._counter_ratios(pairs)
+    assert ratios["clock_ratio_per_round"] == pytest.approx([0.95, 1.0])
+    assert ratios["clock_ratio_median"] == pytest.approx(0.975)
+    assert ratios["ipc_ratio_median"] == pytest.approx(0.975)
+    assert ratios["clock_ghz_median"] == pytest.approx(3.46)
+
+
+def test_counters_without_perf_is_one_line_and_exit_2(tmp_path):
+    # A PATH with this interpreter and nothing else: no perf.
+    (tmp_path / "python").symlink_to(sys.executable)
+    proc = subprocess.run(
+        [str(tmp_path / "python"), str(BENCH / "cores_throughput.py"), "--counters"],
+        capture_output=True,
+        text=True,
+        env={"PATH": str(tmp_path), "PYTHONPATH": str(BENCH.parent)},
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "error: --counters: perf is not on PATH (Debian's package linux-perf)"
+    ]
