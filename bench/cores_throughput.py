@@ -23,8 +23,9 @@ throughput over all rounds (every run's steps over every run's seconds):
 
 With ``--counters`` each command runs under ``perf stat`` (``bench/counters.py``): every
 run gains its CPU seconds, the cores it used, its mean core clock and its instructions
-per cycle, and each row the medians of those and, round by round, its clock and IPC
-against the reference run of the same round (``clock_ratio_per_round``).
+per cycle, with the machine's steal time meanwhile, and each row the medians of those
+and, round by round, its clock and IPC against the reference run of the same round
+(``clock_ratio_per_round``).
 
     python bench/cores_throughput.py                  # paper preset, 100 episodes, S = 2
     python bench/cores_throughput.py --skip-one-device --independent --repeats 5
@@ -106,7 +107,7 @@ def timed_run(
         counted = Path(out) / "perf-stat.csv"
         cmd = command(seeds, episodes, chunk, out, *flags)
         cmd = [*counters.prefix(counted), *cmd] if with_counters else cmd
-        start = time.perf_counter()
+        stolen, start = counters.steal_seconds(), time.perf_counter()
         proc = subprocess.Popen(
             cmd, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
         )
@@ -122,12 +123,13 @@ def timed_run(
         if proc.wait() != 0:
             raise SystemExit(f"{' '.join(cmd)} failed:\n{stderr.decode()[-3000:]}")
         counts = counters.parse(counted.read_text()) if with_counters else None
+        stolen = counters.steal_seconds() - stolen
     return {
         "wall_s": wall,
         **_compilations(stderr.decode()),
         "chunk_end_s": [[done, t] for done, t in ends],
         "start_up_s": started,
-        **({} if counts is None else counters.derived(counts, wall)),
+        **({} if counts is None else {**counters.derived(counts, wall), "steal_s": stolen}),
     }
 
 
@@ -301,6 +303,7 @@ def _counter_ratios(pairs) -> dict:
     runs = [t for _, t in pairs]
     return {
         "clock_ghz_median": statistics.median(t["clock_ghz"] for t in runs),
+        "steal_s_median": statistics.median(t["steal_s"] for t in runs),
         "cores_used_median": statistics.median(t["cores_used"] for t in runs),
         "ipc_median": statistics.median(t["ipc"] for t in runs),
         "clock_ratio_per_round": clock,

@@ -8,15 +8,21 @@ which costs the command next to nothing. From its three counts:
 * ``cores_used``: ``cpu_s`` over the command's wall seconds;
 * ``clock_ghz``: core cycles per CPU second, the clock the cores ran at on average
   while the command ran on them (a virtual machine's counters give the host core's);
-* ``ipc``: instructions per cycle.
+* ``ipc``: instructions per cycle;
+* ``steal_s``: seconds, summed over the machine's CPUs, in which the hypervisor ran
+  something else on them while the command ran (``/proc/stat``'s steal time; 0 on a
+  machine of its own).
 
-Two busy cores may run at a lower clock than one busy core beside an idle one, and
-nothing in a program changes that; ``clock_ratio`` in the benchmark's rows is that
-loss.
+A virtual CPU's cycle counter stops while the host runs something else on its core, so
+in a virtual machine ``clock_ghz`` falls with steal time as well as with the core's
+clock; ``steal_s`` tells the two apart. Two busy cores may run at a lower clock than
+one busy core beside an idle one, and nothing in a program changes either; the
+benchmark's ``clock_ratio_per_round`` is that loss.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -78,3 +84,17 @@ def derived(counts: dict[str, float], wall_s: float) -> dict[str, float]:
         "ipc": counts["instructions"] / counts["cycles"],
         "instructions": counts["instructions"],
     }
+
+
+def steal_seconds(stat: str | None = None) -> float:
+    """The machine's steal time so far, in seconds summed over its CPUs (``/proc/stat``,
+    or its text ``stat``); 0 where the kernel does not report it."""
+    if stat is None:
+        try:
+            stat = Path("/proc/stat").read_text()
+        except OSError:
+            return 0.0
+    fields = stat.splitlines()[0].split()  # "cpu user nice system idle iowait irq softirq steal"
+    if fields[0] != "cpu" or len(fields) < 9:
+        return 0.0
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK")

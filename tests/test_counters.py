@@ -1,6 +1,7 @@
 """bench/counters.py and ``bench/cores_throughput.py --counters``: perf stat's counts,
 what they give, and the line a machine without perf gets."""
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -45,7 +46,7 @@ def test_derived_statistics():
 
 def test_counter_ratios_pair_each_round_with_its_reference():
     def run(clock, ipc):
-        return {"clock_ghz": clock, "ipc": ipc, "cores_used": 1.9}
+        return {"clock_ghz": clock, "ipc": ipc, "cores_used": 1.9, "steal_s": 0.5}
 
     pairs = [(run(3.6, 2.0), run(3.42, 1.9)), (run(3.5, 2.0), run(3.5, 2.0))]
     ratios = cores_throughput._counter_ratios(pairs)
@@ -53,6 +54,14 @@ def test_counter_ratios_pair_each_round_with_its_reference():
     assert ratios["clock_ratio_median"] == pytest.approx(0.975)
     assert ratios["ipc_ratio_median"] == pytest.approx(0.975)
     assert ratios["clock_ghz_median"] == pytest.approx(3.46)
+
+
+def test_steal_seconds_reads_the_eighth_count():
+    tick = os.sysconf("SC_CLK_TCK")
+    stat = f"cpu  4714062 0 395622 2218412 5243 0 1714 {5 * tick} 0 0\ncpu0 1 2 3 4 5 6 7 8\n"
+    assert counters.steal_seconds(stat) == pytest.approx(5.0)
+    assert counters.steal_seconds("cpu  1 2 3 4\n") == 0.0  # a kernel without steal time
+    assert counters.steal_seconds() >= 0.0
 
 
 def test_counters_without_perf_is_one_line_and_exit_2(tmp_path):
