@@ -295,6 +295,10 @@ def _rows(settings, runs: dict, steps: int, repeats: int) -> list[dict]:
     return rows
 
 
+#: What ``--counters`` adds to each run, kept for every run of a row.
+COUNTED = ("cpu_s", "cores_used", "clock_ghz", "ipc", "instructions", "steal_s")
+
+
 def _counter_ratios(pairs) -> dict:
     """Each round's clock and IPC against the reference run of the same round, and the
     medians of the setting's counters."""
@@ -309,6 +313,7 @@ def _counter_ratios(pairs) -> dict:
         "clock_ratio_per_round": clock,
         "clock_ratio_median": statistics.median(clock),
         "ipc_ratio_median": statistics.median(ipc),
+        "counters_every_run": [{k: t[k] for k in COUNTED} for t in runs],
     }
 
 

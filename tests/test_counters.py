@@ -46,7 +46,14 @@ def test_derived_statistics():
 
 def test_counter_ratios_pair_each_round_with_its_reference():
     def run(clock, ipc):
-        return {"clock_ghz": clock, "ipc": ipc, "cores_used": 1.9, "steal_s": 0.5}
+        return {
+            "clock_ghz": clock,
+            "ipc": ipc,
+            "cores_used": 1.9,
+            "steal_s": 0.5,
+            "cpu_s": 60.0,
+            "instructions": 4e11,
+        }
 
     pairs = [(run(3.6, 2.0), run(3.42, 1.9)), (run(3.5, 2.0), run(3.5, 2.0))]
     ratios = cores_throughput._counter_ratios(pairs)
@@ -54,6 +61,7 @@ def test_counter_ratios_pair_each_round_with_its_reference():
     assert ratios["clock_ratio_median"] == pytest.approx(0.975)
     assert ratios["ipc_ratio_median"] == pytest.approx(0.975)
     assert ratios["clock_ghz_median"] == pytest.approx(3.46)
+    assert [run["clock_ghz"] for run in ratios["counters_every_run"]] == [3.42, 3.5]
 
 
 def test_steal_seconds_reads_the_eighth_count():
