@@ -86,3 +86,28 @@ def test_counters_without_perf_is_one_line_and_exit_2(tmp_path):
     assert proc.stderr.strip().splitlines() == [
         "error: --counters: perf is not on PATH (Debian's package linux-perf)"
     ]
+
+
+def test_rows_give_counter_ratios_only_where_both_runs_were_counted():
+    def timed(wall, clock=None):
+        run = {"wall_s": wall, "chunk_end_s": []}
+        if clock is not None:
+            run.update(cpu_s=wall, cores_used=1.0, clock_ghz=clock, ipc=2.0)
+            run.update(instructions=1e11, steal_s=0.0)
+        return run
+
+    root = cores_throughput.ROOT
+    settings = [
+        ("seeds1_one_thread", 1, {"PJRT_NPROC": "1"}, [], root),
+        ("seeds2_default", 2, {}, [], root),
+        ("seeds2_independent", 2, None, [], root),  # timed_together counts nothing
+    ]
+    runs = {
+        "seeds1_one_thread": [timed(30.0, 3.6), timed(32.0, 3.5)],
+        "seeds2_default": [timed(33.0, 3.42), timed(35.0, 3.5)],
+        "seeds2_independent": [timed(36.0), timed(37.0)],
+    }
+    rows = {row["setting"]: row for row in cores_throughput._rows(settings, runs, 2000, 2)}
+    assert rows["seeds2_default"]["clock_ratio_per_round"] == pytest.approx([0.95, 1.0])
+    assert rows["seeds2_default"]["ratio_per_round"] == pytest.approx([60 / 33, 64 / 35])
+    assert "clock_ratio_per_round" not in rows["seeds2_independent"]
