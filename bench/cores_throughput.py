@@ -129,7 +129,7 @@ def timed_run(
         **_compilations(stderr.decode()),
         "chunk_end_s": [[done, t] for done, t in ends],
         "start_up_s": started,
-        **({} if counts is None else {**counters.derived(counts, wall), "steal_s": stolen}),
+        **({} if counts is None else counters.derived(counts, wall, stolen)),
     }
 
 
@@ -295,10 +295,6 @@ def _rows(settings, runs: dict, steps: int, repeats: int) -> list[dict]:
     return rows
 
 
-#: What ``--counters`` adds to each run, kept for every run of a row.
-COUNTED = ("cpu_s", "cores_used", "clock_ghz", "ipc", "instructions", "steal_s")
-
-
 def _counter_ratios(pairs) -> dict:
     """Each round's clock and IPC against the reference run of the same round, and the
     medians of the setting's counters."""
@@ -313,7 +309,7 @@ def _counter_ratios(pairs) -> dict:
         "clock_ratio_per_round": clock,
         "clock_ratio_median": statistics.median(clock),
         "ipc_ratio_median": statistics.median(ipc),
-        "counters_every_run": [{k: t[k] for k in COUNTED} for t in runs],
+        "counters_every_run": [{k: t[k] for k in counters.FIELDS} for t in runs],
     }
 
 

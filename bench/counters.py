@@ -74,8 +74,13 @@ def parse(text: str) -> dict[str, float]:
     return counts
 
 
-def derived(counts: dict[str, float], wall_s: float) -> dict[str, float]:
-    """The module docstring's statistics of one run, from :func:`parse`'s counts."""
+#: The statistics :func:`derived` gives one run, in the module docstring's order.
+FIELDS = ("cpu_s", "cores_used", "clock_ghz", "ipc", "instructions", "steal_s")
+
+
+def derived(counts: dict[str, float], wall_s: float, steal_s: float) -> dict[str, float]:
+    """The module docstring's statistics (:data:`FIELDS`) of one run, from :func:`parse`'s
+    counts, its wall seconds and the machine's steal seconds meanwhile."""
     cpu_s = counts["task-clock"] / 1e3
     return {
         "cpu_s": cpu_s,
@@ -83,6 +88,7 @@ def derived(counts: dict[str, float], wall_s: float) -> dict[str, float]:
         "clock_ghz": counts["cycles"] / cpu_s / 1e9,
         "ipc": counts["instructions"] / counts["cycles"],
         "instructions": counts["instructions"],
+        "steal_s": steal_s,
     }
 
 

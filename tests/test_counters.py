@@ -37,7 +37,9 @@ def test_parse_refuses_an_event_not_counted_or_missing():
 
 def test_derived_statistics():
     counts = {"task-clock": 30_000.0, "cycles": 1.05e11, "instructions": 2.1e11}
-    stats = counters.derived(counts, wall_s=20.0)
+    stats = counters.derived(counts, wall_s=20.0, steal_s=0.25)
+    assert tuple(stats) == counters.FIELDS
+    assert stats["steal_s"] == 0.25
     assert stats["cpu_s"] == pytest.approx(30.0)
     assert stats["cores_used"] == pytest.approx(1.5)
     assert stats["clock_ghz"] == pytest.approx(3.5)
