@@ -6,7 +6,9 @@
 Each case is one ``python -m train.dqn`` run on one process (``--devices 1``). ``paper``
 runs 10 episodes of the paper preset: 20 000 steps, past Adam step 18 013 where the lazy
 optimiser enters its steady phase. The quick cases cover every optimiser, observation
-mode and learner option path. The hashes hold for one backend and JAX version.
+mode and learner option path. The hashes hold for one backend, JAX version and CPU: XLA's
+CPU code depends on the vector instructions the CPU has, and rounds differently with
+other ones. The file records them (``platform``); ``--check`` names a mismatch.
 """
 
 from __future__ import annotations
@@ -28,11 +30,37 @@ CASES = {
     "quick": QUICK,
     "quick_sparse_adam": [*QUICK, "--optimizer", "sparse_adam"],
     "quick_adam_dense": [*QUICK, "--optimizer", "adam_dense"],
+    "quick_train_every": [*QUICK, "--train-every", "4"],
     "quick_options": [*QUICK, "--double-dqn", "--n-step", "3", "--loss", "huber"]
     + ["--target-update-unit", "steps", "--target-update-every", "50", "--target-tau", "0.5"],
     "tuned_features": ["--preset", "tuned", "--episodes", "4", "--chunk-episodes", "2"]
     + ["--episode-length", "100"],
 }
+
+
+#: CPU flags that change the code XLA generates for this project's programs.
+CPU_FLAGS = ("avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl", "avx512_bf16", "amx_tile")
+
+
+def platform() -> dict:
+    """The backend, JAX version, CPU model and the :data:`CPU_FLAGS` it has."""
+    import jax
+
+    model, flags = "unknown", set()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and model == "unknown":
+                model = value.strip()
+            if key.strip() == "flags" and not flags:
+                flags = set(value.split())
+    return {
+        "backend": jax.default_backend(),
+        "jax": jax.__version__,
+        "cpu": model,
+        "cpu_flags": [f for f in CPU_FLAGS if f in flags],
+    }
 
 
 def leaf_hashes(path: Path) -> dict[str, str]:
@@ -58,11 +86,14 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as out:
         hashes = {name: run_case(name, Path(out)) for name in args.cases}
     if args.check is None:
-        print(json.dumps(hashes, indent=1, sort_keys=True))
+        print(json.dumps({"platform": platform(), **hashes}, indent=1, sort_keys=True))
         return 0
     expected = json.loads(args.check.read_text())
+    made_on = expected.get("platform")
+    if made_on != platform():
+        print(f"note: {args.check} was made on {made_on}; this is {platform()}")
     differ = {
-        name: sorted(k for k in hashes[name] if hashes[name][k] != expected[name].get(k))
+        name: sorted(k for k in hashes[name] if hashes[name][k] != expected.get(name, {}).get(k))
         for name in args.cases
     }
     for name, keys in differ.items():

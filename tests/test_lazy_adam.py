@@ -201,17 +201,21 @@ def test_phase_thresholds_of_the_paper_betas():
 
 
 @functools.cache
-def _compiled_quick(optimizer: str):
+def _compiled_quick(optimizer: str, train_every: int = 1):
     from train.config import preset
     from train.learner import make_chunk
 
-    cfg = preset("quick", num_episodes=1, chunk_episodes=1, optimizer=optimizer)
+    cfg = preset(
+        "quick", num_episodes=1, chunk_episodes=1, optimizer=optimizer, train_every=train_every
+    )
     init, run = make_chunk(cfg)
     jitted = jax.jit(jax.vmap(run, in_axes=(0, None, None)), static_argnums=1)
     return cfg, jax.jit(jax.vmap(init)), jitted
 
 
-def _quick_episode(optimizer: str, start_episode: int, perturbation: float = 0.0):
+def _quick_episode(
+    optimizer: str, start_episode: int, perturbation: float = 0.0, train_every: int = 1
+):
     """One episode of the quick preset: episode 0, or a later one after episode 0.
 
     For a later episode the Adam step count jumps to the one that episode has in a real
@@ -220,25 +224,25 @@ def _quick_episode(optimizer: str, start_episode: int, perturbation: float = 0.0
     """
     from train.learner import continue_at, seed_keys
 
-    cfg, init, jitted = _compiled_quick(optimizer)
+    cfg, init, jitted = _compiled_quick(optimizer, train_every)
 
     def perturbed(carry):
         return carry.replace(params=jax.tree.map(lambda x: x * (1 + perturbation), carry.params))
 
     if not start_episode:
         if not perturbation:
-            return _first_quick_episode(optimizer)
+            return _first_quick_episode(optimizer, train_every)
         return jitted(perturbed(init(seed_keys(0, 2))), 1, 0)
-    carry = continue_at(cfg, _first_quick_episode(optimizer)[0], start_episode)
+    carry = continue_at(cfg, _first_quick_episode(optimizer, train_every)[0], start_episode)
     return jitted(perturbed(carry), 1, start_episode)
 
 
 @functools.cache
-def _first_quick_episode(optimizer: str):
+def _first_quick_episode(optimizer: str, train_every: int = 1):
     """Episode 0 from the seeds' initial carries, computed once per optimiser for every case."""
     from train.learner import seed_keys
 
-    _, init, jitted = _compiled_quick(optimizer)
+    _, init, jitted = _compiled_quick(optimizer, train_every)
     return jitted(init(seed_keys(0, 2)), 1, 0)
 
 
@@ -255,10 +259,10 @@ def _assert_same_metrics(lazy, dense):
         np.testing.assert_allclose(lazy[1][name], dense[1][name], rtol=1e-5, err_msg=name)
 
 
-def _compare(start_episode):
-    lazy = _quick_episode("adam", start_episode)
-    dense = _quick_episode("adam_dense", start_episode)
-    wobble = _quick_episode("adam_dense", start_episode, perturbation=1.2e-7)
+def _compare(start_episode, train_every: int = 1):
+    lazy = _quick_episode("adam", start_episode, train_every=train_every)
+    dense = _quick_episode("adam_dense", start_episode, train_every=train_every)
+    wobble = _quick_episode("adam_dense", start_episode, 1.2e-7, train_every)
     _assert_same_metrics(lazy, dense)
     distance = _param_distance(lazy[0], dense[0])
     float32_distance = _param_distance(wobble[0], dense[0])
@@ -298,6 +302,22 @@ def test_quick_episode_across_the_lazy_phases_is_dense_adams(start_episode):
     count = int(np.asarray(lazy[0].opt_state.count).ravel()[0])
     assert count == start_episode * 200 + 200 - 9
     assert count > LazyAdam(1e-3).dense_until
+
+
+@pytest.mark.parametrize(
+    "start_episode",
+    [0, 25, 360],  # with K = 4: counts 0 (dense), 1 248 (row-sparse) and 17 998 (across
+    # the table switch at 18 013)
+)
+def test_training_every_fourth_step_keeps_lazy_adam_exact(start_episode):
+    """``train_every=4``: the lazy optimiser's phases and row bound follow the sparser count."""
+    from train.learner import learn_count
+
+    lazy, distance, float32_distance = _compare(start_episode, train_every=4)
+    assert distance <= max(1e-5, 4 * float32_distance)
+    count = int(np.asarray(lazy[0].opt_state.count).ravel()[0])
+    assert count == int(learn_count((start_episode + 1) * 200, 10, 4))
+    assert count == ((start_episode + 1) * 200 - 9 + 3) // 4
 
 
 def _gap_stream(num_steps: int):

@@ -425,3 +425,19 @@ def test_matching_shapes_the_stored_reward_and_refuses_too_many_assignments():
     with pytest.raises(ValueError, match="shaping_potential='matching' is out of range"):
         overrides = {"num_uavs": 6, "num_users": 12}  # 12! / 6! = 665 280 assignments
         preset("quick", shaping_potential="matching", env_overrides=overrides)
+
+
+@pytest.mark.parametrize("every", [1, 2, 3, 7])
+@pytest.mark.parametrize("batch_size", [1, 10])
+def test_train_every_counts_the_steps_that_learn(every, batch_size):
+    """``learn_count`` counts the steps ``learns_at`` names; ``first_step_of_count`` inverts it."""
+    from train.learner import first_step_of_count, learn_count, learns_at
+
+    steps = np.arange(120)
+    due = np.asarray([bool(learns_at(n, batch_size, every)) for n in steps])
+    counts = np.asarray([int(learn_count(n, batch_size, every)) for n in steps])
+    np.testing.assert_array_equal(counts, np.concatenate([[0], np.cumsum(due)[:-1]]))
+    assert due[batch_size - 1] and not due[: batch_size - 1].any()
+    assert np.all(np.diff(np.flatnonzero(due)) == every)
+    for count in range(1, counts[-1] + 1):
+        assert first_step_of_count(count, batch_size, every) == np.flatnonzero(counts == count)[0]

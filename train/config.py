@@ -46,6 +46,10 @@ class DQNConfig:
         algorithm: only the first-layer rows in the minibatch are updated, like
         PyTorch's SparseAdam).
       chunk_episodes: episodes per compiled chunk; a checkpoint follows every chunk.
+      train_every: environment steps per gradient step, ``K`` (1). The paper: "after the
+        agent takes a certain number of actions, it updates" (docs/model.md §6, A33).
+        Learning starts at the step that fills the memory to a batch and then takes one
+        Adam step every ``K`` environment steps; 1 is a step on every environment step.
 
     Learner options beyond the paper, each off by default (the paper's learner is
     bit-identical with them off; docs/study.md measures what they do):
@@ -109,6 +113,7 @@ class DQNConfig:
     target_update_unit: str = "episodes"
     optimizer: str = "adam"
     chunk_episodes: int = 100
+    train_every: int = 1
     double_dqn: bool = False
     n_step: int = 1
     loss: str = "squared"
@@ -147,7 +152,8 @@ class DQNConfig:
 
 def _check_sizes(cfg: DQNConfig) -> None:
     """Counts, memory and batch, and the int32 global step."""
-    for name in ("num_episodes", "hidden_size", "buffer_size", "batch_size", "chunk_episodes"):
+    names = ("num_episodes", "hidden_size", "buffer_size", "batch_size", "chunk_episodes")
+    for name in (*names, "train_every"):
         v = getattr(cfg, name)
         require(isinstance(v, int) and 1 <= v <= INT32_MAX, name, v, INT32_RANGE)
     require(

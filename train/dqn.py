@@ -174,6 +174,19 @@ def summarise(run_dir: Path, metrics: dict, steps_per_episode: int, bench: dict)
     return summary
 
 
+#: The summary's key of the greedy policy's settled value over the best known one.
+GREEDY_KEY = "greedy_final_fraction_of_best_known_feasible"
+
+
+def greedy_settled(run_dir: Path) -> dict:
+    """``{GREEDY_KEY: [S]}``: where each seed's greedy policy ends one episode
+    (``python -m train.evaluate``), over the run's best known value; ``{}`` without one."""
+    from train.evaluate import evaluate
+
+    result = evaluate(run_dir)
+    return {GREEDY_KEY: result[GREEDY_KEY]} if GREEDY_KEY in result else {}
+
+
 def _default_placement(args, argv, early):
     """The workers of the default placement (``train.workers``); ``None``: one process.
 
@@ -364,6 +377,8 @@ def _main(args, given: set[str], t0) -> dict:
     if bench is not None and args.resume is None:  # a resumed run's is on disk already
         io.atomic_write_json(Path(run_dir) / "benchmarks.json", bench)
     summary = summarise(run_dir, metrics, config.steps_per_episode, bench)
+    if bench is not None and not args.stop_after_chunks:
+        summary.update(greedy_settled(run_dir))
     summary["wall_s"] = time.perf_counter() - t0
     if not args.no_plot:
         try:
@@ -373,6 +388,7 @@ def _main(args, given: set[str], t0) -> dict:
             summary["figure"] = str(plot_run(run_dir, lines=lines))
         except ImportError as err:  # matplotlib is the [figures] extra
             summary["figure"] = f"skipped: {err}"
+    best = "exact optimum" if "fraction_of_exact_per_seed" in summary else "best known value"
     for seed, value in enumerate(summary["final_mean_reward_per_step_per_seed"]):
         fractions = [
             f"{100 * summary[key][seed]:.1f} % of the {label}"
@@ -387,10 +403,16 @@ def _main(args, given: set[str], t0) -> dict:
                 or "fraction_of_exact_per_seed" not in summary
             )
         ]
+        settled = summary.get(GREEDY_KEY)
         print(
             f"seed {seed}: final {summary['final_window_episodes']}-episode mean "
             f"{value:.4f} per step ({value * config.steps_per_episode:.1f} per episode)"
             + "".join(", " + f for f in fractions)
+            + (
+                f"; greedy policy settles at {100 * settled[seed]:.1f} % of the {best}"
+                if settled
+                else ""
+            )
         )
     print(json.dumps(summary, default=lambda x: np.asarray(x).tolist()))
     return summary

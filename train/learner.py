@@ -114,14 +114,38 @@ def _one_hot(env) -> bool:
     return env is None or isinstance(env.observation_space, jaxuav.spaces.Discrete)
 
 
-def learn_count(step_number, batch_size: int):
+def learn_count(step_number, batch_size: int, every: int = 1):
     """Adam steps taken before environment step ``step_number`` (0-based) of a run.
 
-    Learning starts at the step whose transition fills the memory to one batch. The
-    value is unbatched under a vmap over seeds, so the lazy optimiser's phase
-    branches stay real branches.
+    Learning starts at the step whose transition fills the memory to one batch, step
+    ``batch_size - 1``, and from there takes a step every ``every`` environment steps
+    (:func:`learns_at`). The value is unbatched under a vmap over seeds, so the lazy
+    optimiser's phase branches stay real branches.
     """
-    return jnp.maximum(jnp.asarray(step_number, jnp.int32) - (batch_size - 1), 0)
+    started = jnp.maximum(jnp.asarray(step_number, jnp.int32) - (batch_size - 1), 0)
+    if every == 1:
+        return started
+    return (started + (every - 1)) // every
+
+
+def learns_at(step_number, batch_size: int, every: int):
+    """Whether environment step ``step_number`` takes an Adam step (``train_every``).
+
+    The steps ``batch_size - 1 + j * every``, ``j = 0, 1, …``: :func:`learn_count` counts
+    them.
+    """
+    since = jnp.asarray(step_number, jnp.int32) - (batch_size - 1)
+    return (since >= 0) & (since % every == 0)
+
+
+def first_step_of_count(count: int, batch_size: int, every: int = 1) -> int:
+    """The first environment step whose :func:`learn_count` is ``count`` (Python ints)."""
+    return 0 if count <= 0 else (batch_size - 1) + (count - 1) * every + 1
+
+
+def step_count(config: DQNConfig, step_number):
+    """:func:`learn_count` of a config: the Adam steps before ``step_number``."""
+    return learn_count(step_number, config.batch_size, config.train_every)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -277,7 +301,7 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
     key, key_explore, key_random, key_env, key_sample = jax.random.split(
         jax.random.wrap_key_data(carry.key), 5
     )
-    count = learn_count(step_number, config.batch_size)
+    count = step_count(config, step_number)
     action = act(learner, carry, key_explore, key_random, count, phase)
     obs, env_state, reward, terminated, truncated, info = learner.env.step(
         key_env, carry.env_state, action, learner.env_params
@@ -290,7 +314,12 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
     # Once the memory holds a batch every step learns (learn gates the first steps).
     # In the steady phase the memory is long full: a static True compiles no gate.
     can_learn = True if phase == "steady" else replay.can_sample(carry.memory, config.batch_size)
-    params, opt_state, loss = learn(learner, carry, key_sample, can_learn, count, phase)
+    if config.train_every == 1:
+        params, opt_state, loss = learn(learner, carry, key_sample, can_learn, count, phase)
+    else:
+        can_learn, (params, opt_state, loss) = every_kth_learn(
+            learner, carry, key_sample, can_learn, count, phase, step_number
+        )
     carry = carry.replace(
         params=params,
         opt_state=opt_state,
@@ -303,9 +332,27 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
         # step_number is unbatched under a vmap over seeds (see run_episode), so this is a
         # real branch, not a select over every weight on every step.
         sync = (step_number + 1) % config.target_update_every == 0
-        count_after = learn_count(step_number + 1, config.batch_size)
+        count_after = step_count(config, step_number + 1)
         carry = sync_if(learner, sync, carry, count_after, phase)
     return carry, step_record(reward, loss, can_learn, info)
+
+
+def every_kth_learn(learner: Learner, carry: Carry, key, can_learn, count, phase, step_number):
+    """``(learned, (params, opt_state, loss))`` of a step under ``train_every = K > 1``.
+
+    The Adam step runs only on the steps :func:`learns_at` names: ``step_number`` is
+    unbatched under a vmap over seeds, so the ``lax.cond`` is a real branch and the
+    other K - 1 steps cost no gradient.
+    """
+    config = learner.config
+    due = learns_at(step_number, config.batch_size, config.train_every)
+
+    def skipped():
+        loss = jnp.zeros((learner.num_agents,), jnp.float32)
+        return carry.params, carry.opt_state, loss
+
+    stepped = lambda: learn(learner, carry, key, can_learn, count, phase)  # noqa: E731
+    return due & can_learn, jax.lax.cond(due, stepped, skipped)
 
 
 def step_record(reward, loss, can_learn, info) -> dict:
@@ -374,7 +421,7 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
         # carry), so this stays a real branch under vmap: the dense copy runs only on
         # sync episodes instead of a select over all weights every episode.
         sync = (episode_number + 1) % config.target_update_every == 0
-        count_after = learn_count((episode_number + 1) * length, config.batch_size)
+        count_after = step_count(config, (episode_number + 1) * length)
         sync_phase = phases[0] if len(phases) == 1 else None
         carry = sync_if(learner, sync, carry, count_after, sync_phase)
     return carry.replace(episode=carry.episode + 1), sums
@@ -386,9 +433,9 @@ def phase_step_spans(learner: Learner) -> tuple:
     From ``optimizer.phase_starts()`` through :func:`learn_count` (Python ints); a phase
     ends where the next begins, the last one never (``None``).
     """
-    lag = learner.config.batch_size - 1
+    config = learner.config
     firsts = [
-        (phase, count + lag if count > 0 else 0)
+        (phase, first_step_of_count(count, config.batch_size, config.train_every))
         for phase, count in learner.optimizer.phase_starts()
     ]
     ends = [first for _, first in firsts[1:]] + [None]
@@ -413,7 +460,7 @@ def _phase_segments(learner: Learner, loop, first_step, phases):
         loop = jax.lax.fori_loop(lower, upper, step, loop)
         if stop is not None and learner.optimizer.up_to_date_after(phase):
             # The phase's last step was this episode's: bring every parameter up to date.
-            count = learn_count(stop, learner.config.batch_size)
+            count = step_count(learner.config, stop)
             left = (first_step < stop) & (stop <= end_step)
             settled = functools.partial(up_to_date, learner, count=count, phase=phase)
             carry = jax.lax.cond(left, settled, lambda c: c, loop[0])
@@ -476,7 +523,7 @@ def run_chunk(
     carry, metrics = jax.lax.scan(body, carry, numbers)
     end = (first + num_episodes) * config.steps_per_episode
     final_phase = phases[0] if len(phases) == 1 else None
-    return up_to_date(learner, carry, learn_count(end, config.batch_size), final_phase), metrics
+    return up_to_date(learner, carry, step_count(config, end), final_phase), metrics
 
 
 def make_chunk(
@@ -504,7 +551,7 @@ def steady_chunk(config: DQNConfig, first_episode) -> bool:
     Python ints and on traced values.
     """
     optimizer = optimizers.for_trainer(config, None, one_hot=config.env.obs_mode == "index")
-    count = learn_count(jnp.asarray(first_episode) * config.steps_per_episode, config.batch_size)
+    count = step_count(config, jnp.asarray(first_episode) * config.steps_per_episode)
     return optimizer.is_steady(count)
 
 
@@ -551,7 +598,7 @@ def continue_at(config: DQNConfig, carry: Carry, episode: int) -> Carry:
     trainer writes at that episode's first step (its step number modulo the capacity).
     """
     step_number = episode * config.steps_per_episode
-    carry = with_adam_count(carry, int(learn_count(step_number, config.batch_size)))
+    carry = with_adam_count(carry, int(step_count(config, step_number)))
     move = replay.moved_to
     for _ in range(carry.memory.position.ndim):  # a carry of one seed or of a batch of them
         move = jax.vmap(move, (0, None))

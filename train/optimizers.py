@@ -197,6 +197,7 @@ class LazyRows:
 
     opt: LazyAdam
     loss: TDLoss
+    train_every: int = 1  # environment steps per Adam step (bounds the rows drawn)
     phases = PHASES
 
     def phase_starts(self) -> tuple:
@@ -236,21 +237,21 @@ class LazyRows:
             enabled,
             count,
             phase,
-            rows_bound=self.rows_bound(count, batch.obs.shape[0]),
+            rows_bound=self.rows_bound(count, batch.obs.shape[0], self.train_every),
         )
         return params, state, loss
 
     @staticmethod
-    def rows_bound(count, batch_size: int):
+    def rows_bound(count, batch_size: int, train_every: int = 1):
         """The most distinct rows the minibatches up to Adam step ``count`` can have drawn.
 
-        The trainer stores one transition per step and learns on every step from the
-        one whose transition fills the memory to a batch (``train.learner.learn_count``),
-        so a minibatch at count ``c`` draws from at most ``c + batch_size`` transitions
-        ever stored. Unbatched, as ``count`` is. A carry moved to a later count
-        (``train.learner.continue_at``) only loosens it.
+        The trainer stores one transition per step and learns every ``train_every``
+        steps from the one whose transition fills the memory to a batch
+        (``train.learner.learn_count``), so a minibatch at count ``c`` draws from at most
+        ``c · train_every + batch_size`` transitions ever stored. Unbatched, as ``count``
+        is. A carry moved to a later count (``train.learner.continue_at``) only loosens it.
         """
-        return count + batch_size
+        return count * train_every + batch_size
 
     def up_to_date(self, params, state, count, phase):
         return self.opt.materialize(params, state, count, phase)
@@ -275,7 +276,7 @@ def for_trainer(config, network, one_hot: bool):
     loss = TDLoss(network, config.double_dqn, config.loss, config.huber_delta)
     opt = make_optimizer(config, one_hot)
     if isinstance(opt, LazyAdam):
-        return LazyRows(opt, loss)
+        return LazyRows(opt, loss, getattr(config, "train_every", 1))
     if isinstance(opt, SparseAdam):
         return SparseRows(opt, loss)
     return DenseAdam(opt, loss)

@@ -1,0 +1,100 @@
+"""The screen's table from the files ``screen.sh`` writes under ``results/paper95/SCALE/``.
+
+    python experiments/paper95/table.py a   # results/paper95/screen-a.json, and Markdown
+
+Per candidate (the order of candidates.txt): the seeds whose final 50-episode average
+reaches 90 % and 95 % of the relaxed optimum, its mean and worst seed, the greedy policy's
+settled value as a fraction of the exact optimum (mean, and the seeds at >= 95 %), and
+the diagnosis's Q over the realised return along ε-play (median over seeds and agents).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+
+
+def candidates() -> list[tuple[str, str]]:
+    rows = []
+    for line in (HERE / "candidates.txt").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, flags = (part.strip() for part in line.split("|", 1))
+            rows.append((name, flags))
+    return rows
+
+
+def row(folder: Path, name: str, flags: str) -> dict:
+    headline = json.loads((folder / "headline.json").read_text())
+    evaluate = json.loads((folder / "evaluate.json").read_text())
+    diagnosis = json.loads((folder / "diagnose.json").read_text())
+    final = np.asarray(headline["final_fraction_of_relaxed"])
+    greedy = np.asarray(evaluate["greedy_final_fraction_of_exact_lattice"])
+    ratios = [
+        agent["epsilon"]["q_over_return"]
+        for seed in diagnosis["seeds"]
+        for agent in seed["agents"]
+        if agent["epsilon"]["q_over_return"] is not None
+    ]
+    return {
+        "name": name,
+        "flags": flags,
+        "seeds": int(final.size),
+        "seeds_at_90_percent": int(np.sum(final >= 0.90)),
+        "seeds_at_95_percent": int(np.sum(final >= 0.95)),
+        "mean_fraction_of_relaxed": float(final.mean()),
+        "worst_fraction_of_relaxed": float(final.min()),
+        "final_fraction_of_relaxed_per_seed": final.tolist(),
+        "greedy_fraction_of_exact_mean": float(greedy.mean()),
+        "greedy_seeds_at_95_percent_of_exact": int(np.sum(greedy >= 0.95)),
+        "greedy_fraction_of_exact_per_seed": greedy.tolist(),
+        "epsilon_play_q_over_return_median": float(np.median(ratios)) if ratios else None,
+        "relaxed_per_step": headline["relaxed_per_step"],
+    }
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = [
+        "| candidate | flags | ≥ 90 % | ≥ 95 % | mean | worst | greedy, % of exact "
+        "(≥ 95 %) | Q / return |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        n = r["seeds"]
+        ratio = r["epsilon_play_q_over_return_median"]
+        lines.append(
+            f"| {r['name']} | `{r['flags'] or '(preset)'}` | {r['seeds_at_90_percent']}/{n} "
+            f"| {r['seeds_at_95_percent']}/{n} | {100 * r['mean_fraction_of_relaxed']:.1f} % "
+            f"| {100 * r['worst_fraction_of_relaxed']:.1f} % "
+            f"| {100 * r['greedy_fraction_of_exact_mean']:.1f} % "
+            f"({r['greedy_seeds_at_95_percent_of_exact']}/{n}) "
+            f"| {'—' if ratio is None else f'{ratio:.2f}'} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1 or argv[0] not in ("a", "b"):
+        print("error: SCALE: allowed a or b", file=sys.stderr)
+        return 2
+    scale = argv[0]
+    base = ROOT / "results" / "paper95" / scale
+    rows = [
+        row(base / name, name, flags)
+        for name, flags in candidates()
+        if (base / name / "diagnose.json").exists()
+    ]
+    out = ROOT / "results" / "paper95" / f"screen-{scale}.json"
+    out.write_text(json.dumps({"scale": scale, "candidates": rows}, indent=1) + "\n")
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
