@@ -2,6 +2,7 @@
 
     PJRT_NPROC=1 python bench/bit_hashes.py > before.json   # on the old code
     PJRT_NPROC=1 python bench/bit_hashes.py --check before.json
+    PJRT_NPROC=1 python bench/bit_hashes.py --check results/bench/bit_hashes.json
 
 Each case is one ``python -m train.dqn`` run on one process (``--devices 1``). ``paper``
 runs 10 episodes of the paper preset: 20 000 steps, past Adam step 18 013 where the lazy
@@ -9,6 +10,13 @@ optimiser enters its steady phase. The quick cases cover every optimiser, observ
 mode and learner option path. The hashes hold for one backend, JAX version and CPU: XLA's
 CPU code depends on the vector instructions the CPU has, and rounds differently with
 other ones. The file records them (``platform``); ``--check`` names a mismatch.
+
+Every case has a ``digest`` (:func:`digest`: 12 hex digits over its leaf hashes). The
+committed ``results/bench/bit_hashes.json`` is the record of what the presets' runs give:
+``--check`` on it fails when a case's results moved, and :func:`undocumented` fails when a
+digest of the file is not named in CHANGELOG.md. So a change that moves results must
+rewrite the file and say in the changelog which results it moved (tests/test_bit_hashes.py
+checks the second rule in the default suite; the first needs the runs, ``-m slow``).
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+CHANGELOG = Path(__file__).resolve().parents[1] / "CHANGELOG.md"
 COMMON = ["--seeds", "1", "--devices", "1", "--no-reference", "--no-plot", "--no-progress"]
 QUICK = ["--preset", "quick", "--episodes", "6", "--chunk-episodes", "3"]
 CASES = {
@@ -68,6 +77,21 @@ def leaf_hashes(path: Path) -> dict[str, str]:
         return {k: hashlib.sha256(arrays[k].tobytes()).hexdigest()[:16] for k in arrays.files}
 
 
+def digest(hashes: dict[str, str]) -> str:
+    """One case's 12-hex-digit digest over its sorted leaf hashes (``digest`` left out)."""
+    joined = "".join(f"{k}={v};" for k, v in sorted(hashes.items()) if k != "digest")
+    return hashlib.sha256(joined.encode()).hexdigest()[:12]
+
+
+def undocumented(expected: dict, changelog: str) -> list[str]:
+    """The cases of a hash file whose digest CHANGELOG.md's text does not name."""
+    return [
+        name
+        for name, hashes in expected.items()
+        if name != "platform" and digest(hashes) not in changelog
+    ]
+
+
 def run_case(name: str, out: Path) -> dict[str, str]:
     from train import dqn
 
@@ -75,7 +99,7 @@ def run_case(name: str, out: Path) -> dict[str, str]:
         dqn.main([*CASES[name], *COMMON, "--out", str(out), "--name", name])
     hashes = {f"metrics{k}": v for k, v in leaf_hashes(out / name / "metrics.npz").items()}
     hashes.update(leaf_hashes(out / name / "checkpoint.npz"))
-    return hashes
+    return {**hashes, "digest": digest(hashes)}
 
 
 def main(argv=None) -> int:
@@ -98,7 +122,15 @@ def main(argv=None) -> int:
     }
     for name, keys in differ.items():
         print(f"{name}: {'identical' if not keys else f'{len(keys)} leaves differ: {keys[:4]}'}")
-    return 1 if any(differ.values()) else 0
+    if any(differ.values()):
+        print(
+            "results moved: if that is meant, write the new hashes over the file "
+            "(bench/bit_hashes.py > FILE) and name each moved case's new digest in CHANGELOG.md"
+        )
+    missing = undocumented(expected, CHANGELOG.read_text()) if CHANGELOG.exists() else []
+    for name in missing:
+        print(f"{name}: digest {digest(expected[name])} of {args.check} is not in CHANGELOG.md")
+    return 1 if any(differ.values()) or missing else 0
 
 
 if __name__ == "__main__":
