@@ -132,7 +132,9 @@ def relative_offsets(state: EnvState, user_xy_m: jax.Array, cfg: EnvConfig) -> j
     xy = uav_xy_m(state, cfg)
     to_users = (user_xy_m[None, :, :] - xy[:, None, :]) / cfg.area_m  # [A, G, 2]
     to_uavs = (xy[None, :, :] - xy[:, None, :]) / cfg.area_m  # [A, A, 2]
-    others = np.array([[b for b in range(cfg.num_uavs) if b != a] for a in range(cfg.num_uavs)])
+    others = np.array(  # int32 even when empty: one drone has no other drones
+        [[b for b in range(cfg.num_uavs) if b != a] for a in range(cfg.num_uavs)], np.int32
+    )
     to_others = jnp.take_along_axis(to_uavs, others.reshape(cfg.num_uavs, -1, 1), axis=1)
     return jnp.concatenate(
         [to_users.reshape(cfg.num_uavs, -1), to_others.reshape(cfg.num_uavs, -1)], axis=1

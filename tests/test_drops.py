@@ -91,6 +91,16 @@ def test_relative_observations_by_hand():
         jaxuav.env.observe(state, cfg)  # the fixed drop lives in params
 
 
+def test_relative_observations_of_one_drone_hold_only_the_users():
+    cfg = dataclasses.replace(CFG, num_uavs=1, users="fixed")
+    params = jaxuav.make_params(cfg, [[500.0, 250.0], [0.0, 100.0]])
+    obs, state = jaxuav.reset(jax.random.key(0), params, cfg)  # drone 0 at (0, 0)
+    assert obs.shape == (1, observation_size(cfg)) == (1, 2 + 2 + 2 + 4 + 4)
+    np.testing.assert_allclose(obs[0, -4:], [1.0, 0.5, 0.0, 0.2], atol=1e-6)
+    obs, *_ = jaxuav.step(jax.random.key(1), state, jnp.array([0]), params, cfg)
+    assert bool(observation_space(cfg).contains(obs[0]))
+
+
 def test_bad_switches_name_the_field():
     with pytest.raises(ValueError, match=r"users='sometimes' is out of range"):
         jaxuav.EnvConfig(users="sometimes")
