@@ -451,6 +451,36 @@ def test_target_network_syncs_on_schedule(unit, every):
         )
 
 
+def test_step_counted_copies_between_segments_are_the_per_step_copies():
+    """``play_steps`` copies the target between runs of P steps: the same as a check per step."""
+    from train import learner as L
+
+    period = 7  # 30-step episodes: copies after steps 6, 13, 20, 27, then 34, 41, ...
+    cfg = tiny(
+        num_episodes=2,
+        chunk_episodes=2,
+        target_update_unit="steps",
+        target_update_every=period,
+        optimizer="adam_dense",
+        env_overrides={"episode_length": 30},
+    )
+    learner = L.make_learner(cfg)
+    carry = jax.jit(lambda key: L.init_carry(learner, key))(jax.random.key(0))
+
+    def per_step(c, n):
+        c, _ = L.env_step(learner, c, n, None)
+        return L.sync_if(learner, (n + 1) % period == 0, c, L.step_count(cfg, n + 1), None), None
+
+    reference = jax.jit(lambda c: jax.lax.scan(per_step, c, jnp.arange(60, dtype=jnp.int32))[0])
+    segmented = jax.jit(lambda c: L.run_chunk(learner, c, 2, 0)[0])
+    expected, got = reference(carry), segmented(carry)
+    for name in ("params", "target_params", "opt_state", "memory", "key"):
+        chex.assert_trees_all_equal(getattr(got, name), getattr(expected, name))
+    assert not np.array_equal(
+        got.target_params["params"]["output"]["bias"], got.params["params"]["output"]["bias"]
+    )  # the last copy was after step 55: the online network moved on
+
+
 @pytest.mark.slow
 def test_quick_preset_reaches_a_stated_fraction_of_the_exact_optimum(tmp_path):
     """2 drones x 2 users x 2 pilots, quick preset (about 1 min): what docs/study.md reports.

@@ -296,7 +296,11 @@ def sync_if(learner: Learner, sync, carry: Carry, count, phase) -> Carry:
 
 
 def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> tuple[Carry, dict]:
-    """One environment step of every agent, its transition stored, one learning step."""
+    """One environment step of every agent, its transition stored, one learning step.
+
+    The target copy of ``target_update_unit="steps"`` is not here but in the loops over
+    steps (:func:`play_steps`), between runs of ``target_update_every`` steps.
+    """
     config = learner.config
     key, key_explore, key_random, key_env, key_sample = jax.random.split(
         jax.random.wrap_key_data(carry.key), 5
@@ -328,12 +332,6 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
         key=jax.random.key_data(key),
         global_step=carry.global_step + 1,
     )
-    if config.target_update_unit == "steps":
-        # step_number is unbatched under a vmap over seeds (see run_episode), so this is a
-        # real branch, not a select over every weight on every step.
-        sync = (step_number + 1) % config.target_update_every == 0
-        count_after = step_count(config, step_number + 1)
-        carry = sync_if(learner, sync, carry, count_after, phase)
     return carry, step_record(reward, loss, can_learn, info)
 
 
@@ -377,6 +375,31 @@ def accumulate(learner: Learner, loop, step_number, phase):
     return (carry, sums), None
 
 
+def play_steps(learner: Learner, loop, lower, upper, phase):
+    """Steps ``[lower, upper)`` in ``phase``'s code, and the step-counted target copies.
+
+    With ``target_update_unit="steps"`` and period ``P``, the target is copied after every
+    step ``n`` with ``(n + 1) % P == 0``: the steps run in segments between those points
+    and the copy's ``lax.cond`` runs once per segment. A cond on every step would copy the
+    whole network and its moments on every step (about 4.5x the step's cost on the quick
+    preset). The bounds are unbatched under a vmap over seeds, so the cond is a real branch.
+    """
+    step = functools.partial(_step_of_loop, learner, phase)
+    if learner.config.target_update_unit != "steps":
+        return jax.lax.fori_loop(lower, upper, step, loop)
+    config = learner.config
+    period = config.target_update_every
+
+    def segment(j, loop):
+        start = jnp.maximum(lower, j * period)
+        stop = jnp.minimum(upper, (j + 1) * period)
+        carry, sums = jax.lax.fori_loop(start, stop, step, loop)
+        synced = sync_if(learner, stop == (j + 1) * period, carry, step_count(config, stop), phase)
+        return synced, sums
+
+    return jax.lax.fori_loop(lower // period, (upper + period - 1) // period, segment, loop)
+
+
 def record_shape(learner: Learner, carry: Carry, phase) -> dict:
     """Shapes and dtypes of what one step adds to its episode's metrics (nothing is run).
 
@@ -400,7 +423,11 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
     length = config.steps_per_episode
     first_step = episode_number * length
 
-    if len(learner.optimizer.phases) == 1:  # one code for every step
+    if len(learner.optimizer.phases) == 1 and config.target_update_unit == "steps":
+        carry, sums = play_steps(
+            learner, (carry, zeros), first_step, first_step + length, phases[0]
+        )
+    elif len(learner.optimizer.phases) == 1:  # one code for every step
         step_numbers = first_step + jnp.arange(length, dtype=jnp.int32)
         body = functools.partial(accumulate, learner, phase=phases[0])
         (carry, sums), _ = jax.lax.scan(body, (carry, zeros), step_numbers)
@@ -456,8 +483,7 @@ def _phase_segments(learner: Learner, loop, first_step, phases):
             continue
         lower = jnp.clip(start, first_step, end_step)
         upper = end_step if stop is None else jnp.clip(stop, first_step, end_step)
-        step = functools.partial(_step_of_loop, learner, phase)
-        loop = jax.lax.fori_loop(lower, upper, step, loop)
+        loop = play_steps(learner, loop, lower, upper, phase)
         if stop is not None and learner.optimizer.up_to_date_after(phase):
             # The phase's last step was this episode's: bring every parameter up to date.
             count = step_count(learner.config, stop)
