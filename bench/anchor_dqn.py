@@ -2,7 +2,7 @@
 
 The cost of one scan-compiled DQN step on a given machine, against which the paper
 step is measured (``bench/train_throughput.py --variants anchor ours``,
-``bench/step_profile.py``). Everything the paper's learner has, once, and nothing else:
+``investigations/step_profile.py``). Everything the paper's learner has, once, and nothing else:
 
 * gymnax CartPole-v1 (extra ``[bench]``), one environment, auto-reset by gymnax;
 * Q-network ``4 -> 500 ReLU -> 2``, ``optax.adam(1e-4)``, γ = 0.99;

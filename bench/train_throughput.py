@@ -140,7 +140,7 @@ def prepare_variant(variant: str, seeds: int, episode_length: int):
         state["episode"] += 1
 
     play()  # warm-up
-    play.compiled = compiled  # bench/op_profile.py reads its HLO
+    play.compiled = compiled  # investigations/op_profile.py reads its HLO
     return play, compile_s
 
 

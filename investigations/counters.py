@@ -1,6 +1,6 @@
 """A command's CPU time, core clock and instructions, from Linux ``perf stat``.
 
-Used by ``bench/cores_throughput.py --counters``. ``perf stat`` counts every thread of
+Used by ``investigations/cores_throughput.py --counters``. ``perf stat`` counts every thread of
 the command and of the processes it starts (the workers included), in counting mode,
 which costs the command next to nothing. From its three counts:
 

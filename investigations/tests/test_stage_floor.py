@@ -1,4 +1,4 @@
-"""bench/stage_floor.py's hand-written backward pass is the TD loss's gradient, in both layouts."""
+"""investigations/stage_floor.py's hand-written backward pass is the TD loss's gradient, in both layouts."""
 
 import sys
 from pathlib import Path
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import stage_floor  # noqa: E402
 
 

@@ -1,6 +1,6 @@
-"""Throughput ratios over paired rounds of `bench/cores_throughput.py`, pooled across its files.
+"""Throughput ratios over paired rounds of `investigations/cores_throughput.py`, pooled across its files.
 
-    python bench/rounds.py results/bench/cores_throughput_owner*.json [--setting seeds2_default]
+    python investigations/rounds.py results/bench/cores_throughput_owner*.json [--setting seeds2_default]
 
 Each round of the benchmark times the reference (``seeds1_one_thread``) and every other
 setting minutes apart. On a shared machine the same command's wall time drifts from one

@@ -1,6 +1,6 @@
 """Seconds per paper episode through the lazy optimiser's phases, alone and beside others.
 
-    python bench/early_phases.py [--episodes 14] [--processes 2] [--repeats 2]
+    python investigations/early_phases.py [--episodes 14] [--processes 2] [--repeats 2]
 
 Each process (one XLA thread, ``PJRT_NPROC=1``) builds one seed of the paper preset,
 compiles a one-episode chunk ahead, waits at a barrier, then times episodes
@@ -8,7 +8,7 @@ compiles a one-episode chunk ahead, waits at a barrier, then times episodes
 below ``dense_until``), episodes 1-8 the bias-corrected row-sparse steps, episode 9
 the switch to the table, the rest the steady state. Per repeat, one process runs alone,
 then ``--processes`` run at once. This is the part of the first chunk of
-``bench/cores_throughput.py``'s command that two workers run slower than one.
+``investigations/cores_throughput.py``'s command that two workers run slower than one.
 """
 
 from __future__ import annotations

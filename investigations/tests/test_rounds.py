@@ -1,5 +1,5 @@
-"""bench/rounds.py: the pooled throughput ratio of paired rounds, and its interval;
-bench/cores_throughput.py: the order of each round."""
+"""investigations/rounds.py: the pooled throughput ratio of paired rounds, and its interval;
+investigations/cores_throughput.py: the order of each round."""
 
 import json
 import statistics
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "bench"
+BENCH = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(BENCH))
 import cores_throughput  # noqa: E402
 import rounds  # noqa: E402

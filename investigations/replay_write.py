@@ -13,7 +13,7 @@ than the next) with each write, for each configuration:
 * ``tuned``: ``--preset tuned`` (features, memory 10 000), 2 drones × 2 users;
 * ``tuned_3x6x4``: ``tuned`` on the panel's 3 drones × 6 users × 4 pilots (drop 19).
 
-    PJRT_NPROC=1 python bench/replay_write.py --processes 3 --out results/bench/replay_write.json
+    PJRT_NPROC=1 python investigations/replay_write.py --processes 3 --out results/bench/replay_write.json
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))  # chunk_timing
 from report import emit  # noqa: E402
 
 CONFIGS = ("paper", "tuned", "tuned_3x6x4")
@@ -96,7 +97,8 @@ def main(argv=None) -> dict:
         masked = next(r for r in rows if r["config"] == row["config"] and r["write"] == "masked")
         row["speedup_vs_masked"] = masked["us_per_step"] / row["us_per_step"]
     report = {
-        "command": "PJRT_NPROC=1 python bench/replay_write.py " + " ".join(argv or sys.argv[1:]),
+        "command": "PJRT_NPROC=1 python investigations/replay_write.py "
+        + " ".join(argv or sys.argv[1:]),
         "backend": jax.default_backend(),
         "jax": jax.__version__,
         "results": rows,

@@ -1,4 +1,4 @@
-"""bench/counters.py and ``bench/cores_throughput.py --counters``: perf stat's counts,
+"""investigations/counters.py and ``investigations/cores_throughput.py --counters``: perf stat's counts,
 what they give, and the line a machine without perf gets."""
 
 import os
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "bench"
+BENCH = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(BENCH))
 import cores_throughput  # noqa: E402
 import counters  # noqa: E402

@@ -1,6 +1,6 @@
 """How much two busy cores give over one, for the same work in two processes.
 
-    python bench/core_scaling.py [--workloads python numpy anchor ours] [--repeats 7]
+    python investigations/core_scaling.py [--workloads python numpy anchor ours] [--repeats 7]
 
 For each workload, one process pinned to core 0 times it alone; then one process pinned
 to each core time it at the same moment (each warms up, compiles, then waits at a
@@ -56,7 +56,7 @@ def _numpy_work():
 
 
 def _trainer_work(variant: str, length: int):
-    sys.path.insert(0, str(HERE))
+    sys.path.insert(0, str(HERE.parent / "bench"))  # bench/train_throughput.py
     from train_throughput import prepare_variant
 
     play, _ = prepare_variant(variant, 1, length)

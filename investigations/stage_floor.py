@@ -1,6 +1,6 @@
 """The floor of each stage of the paper step: its arithmetic alone, written the shortest way.
 
-``bench/step_profile.py`` says what each stage of the trainer's steady step costs. This
+``investigations/step_profile.py`` says what each stage of the trainer's steady step costs. This
 script says what the same arithmetic costs when nothing else is there: each floor is one
 ``jit(lax.scan)`` of ``--steps`` steps, one seed, the two drones on a leading axis, with the
 paper's shapes (one-hot table ``[2, 1936, 500]``, 12 actions, batch 10), written directly
@@ -18,7 +18,7 @@ alone). Each row includes the rows above it:
   kernel and both moment tables and the step table (the lazy catch-up left out: the
   trainer's steady read of the rows costs about 1 µs, ``step_profile``);
 * ``head_adam``: Adam on the head, its output kernel stored ``[actions, hidden]`` (the
-  layout XLA's CPU loops run fastest; ``bench/layout_cost.py``) and no copies;
+  layout XLA's CPU loops run fastest; ``investigations/layout_cost.py``) and no copies;
 * ``env``: :func:`jaxuav.step` (eq. 4) at the chosen actions, a ring write of the
   transition: the whole step but the catch-up, the metric sums and the target sync.
 
@@ -27,12 +27,12 @@ Every floor stores the output kernel ``[actions, hidden]``; ``grad_hidden_action
 
 Timed beside them, in the same process: the anchor (``bench/anchor_dqn.py``), the
 trainer's steady chunk (``ours`` of ``bench/train_throughput.py``) and the trainer's step
-built up stage by stage (``bench/step_profile.py``), so that each stage's cost and its
+built up stage by stage (``investigations/step_profile.py``), so that each stage's cost and its
 floor come from one run. µs per step are
 best of ``--rounds``, in one process, every round timing each once (so the
 process's speed, which varies from one process to the next here, is shared).
 
-    PJRT_NPROC=1 python bench/stage_floor.py --steps 2000 --rounds 5 \\
+    PJRT_NPROC=1 python investigations/stage_floor.py --steps 2000 --rounds 5 \\
         --out results/bench/stage_floor.json
 """
 
@@ -247,7 +247,7 @@ def prepare_floor(floor: str, steps: int, kernel_axes: str = "akh"):
 
 
 def prepare_stage(stage: str, steps: int):
-    """``play()`` of ``bench/step_profile.py``'s trainer step built up to ``stage``."""
+    """``play()`` of ``investigations/step_profile.py``'s trainer step built up to ``stage``."""
     carry, first, run = make_stage_run(stage, steps)
     state = {"carry": jax.tree.map(jnp.copy, carry), "episode": first}
 
@@ -297,7 +297,7 @@ def main(argv=None) -> dict:
         report_rows[kind] = rows
     report = {
         "benchmark": "stage_floor",
-        "command": " ".join(["PJRT_NPROC=1 python bench/stage_floor.py", *command]),
+        "command": " ".join(["PJRT_NPROC=1 python investigations/stage_floor.py", *command]),
         "config": "paper shapes, 1 seed, 2 drones, hand-written arithmetic, no catch-up",
         "steps": args.steps,
         "jax": jax.__version__,

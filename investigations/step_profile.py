@@ -20,7 +20,7 @@ small op per step, included in the stage's cost). The anchor (``bench/anchor_dqn
 the trainer's own chunk (``bench/train_throughput.py --child ours``) are timed in their
 own processes in the same run. µs per step are best-of-``--repeats``.
 
-    PJRT_NPROC=1 python bench/step_profile.py --steps 2000 --repeats 5
+    PJRT_NPROC=1 python investigations/step_profile.py --steps 2000 --repeats 5
 """
 
 from __future__ import annotations

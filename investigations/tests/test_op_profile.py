@@ -1,4 +1,4 @@
-"""bench/op_profile.py finds a compiled loop's body and classes its operations."""
+"""investigations/op_profile.py finds a compiled loop's body and classes its operations."""
 
 import sys
 from pathlib import Path
@@ -6,7 +6,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import op_profile  # noqa: E402
 
 

@@ -21,18 +21,18 @@ throughput over all rounds (every run's steps over every run's seconds):
   ``PJRT_NPROC=1`` started at once (``--seed 0 .. S-1``), sharing nothing, as one would
   use the cores without the placement (:func:`timed_together`).
 
-With ``--counters`` each command runs under ``perf stat`` (``bench/counters.py``): every
+With ``--counters`` each command runs under ``perf stat`` (``investigations/counters.py``): every
 run gains its CPU seconds, the cores it used, its mean core clock and its instructions
 per cycle, with the machine's steal time meanwhile, and each row the medians of those
 and, round by round, its clock and IPC against the reference run of the same round
 (``clock_ratio_per_round``).
 
-    python bench/cores_throughput.py                  # paper preset, 100 episodes, S = 2
-    python bench/cores_throughput.py --skip-one-device --independent --repeats 5
-    python bench/cores_throughput.py --seeds 8 --episodes 50
-    python bench/cores_throughput.py --skip-one-device --repeats 2   # best of 2, interleaved
-    python bench/cores_throughput.py --skip-one-device --repeats 10 --counters
-    git worktree add /tmp/before REV && python bench/cores_throughput.py --checkout /tmp/before
+    python investigations/cores_throughput.py                  # paper preset, 100 episodes, S = 2
+    python investigations/cores_throughput.py --skip-one-device --independent --repeats 5
+    python investigations/cores_throughput.py --seeds 8 --episodes 50
+    python investigations/cores_throughput.py --skip-one-device --repeats 2   # best of 2, interleaved
+    python investigations/cores_throughput.py --skip-one-device --repeats 10 --counters
+    git worktree add /tmp/before REV && python investigations/cores_throughput.py --checkout /tmp/before
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import counters  # bench/counters.py and bench/rounds.py, beside this script
+import counters  # investigations/counters.py and investigations/rounds.py, beside this script
 import rounds
 
 ROOT = Path(__file__).resolve().parents[1]

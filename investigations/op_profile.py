@@ -1,6 +1,6 @@
 """Where a paper training step's time goes, per compiled operation (XLA's own profile).
 
-``bench/step_profile.py`` builds the step up stage by stage; XLA compiles each build-up
+``investigations/step_profile.py`` builds the step up stage by stage; XLA compiles each build-up
 differently, so its last increments are not additive. This script instead profiles the
 trainer's own steady-state chunk (``bench/train_throughput.py``'s ``ours``: the paper
 preset, the exact lazy Adam past its bias-corrected phases, 1 seed) with
@@ -23,7 +23,7 @@ The profiler adds a fixed cost to every operation it records, so the profiled st
 longer than the unprofiled one (both are reported): read the classes as shares of the
 profiled step, and the operations as ranks.
 
-    PJRT_NPROC=1 python bench/op_profile.py --steps 2000 --out results/bench/op_profile.json
+    PJRT_NPROC=1 python investigations/op_profile.py --steps 2000 --out results/bench/op_profile.json
 """
 
 from __future__ import annotations
@@ -147,7 +147,8 @@ def main(argv=None) -> dict:
         row["share"] = row["us_per_step"] / profiled
     top = sorted(ops, key=lambda n: -per_op[n])[: args.top]
     report = {
-        "command": "PJRT_NPROC=1 python bench/op_profile.py " + " ".join(argv or sys.argv[1:]),
+        "command": "PJRT_NPROC=1 python investigations/op_profile.py "
+        + " ".join(argv or sys.argv[1:]),
         "backend": jax.default_backend(),
         "jax": jax.__version__,
         "steps": args.steps,

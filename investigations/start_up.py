@@ -1,7 +1,7 @@
 """Seconds until every process of the both-cores command is training, over several runs.
 
-    python bench/start_up.py --repeats 6                      # one seed, two seeds
-    python bench/start_up.py --repeats 6 --checkout /tmp/before
+    python investigations/start_up.py --repeats 6                      # one seed, two seeds
+    python investigations/start_up.py --repeats 6 --checkout /tmp/before
 
 Runs the command of docs/benchmarks.md ("Both cores") with ``--seeds 1`` under
 ``PJRT_NPROC=1`` and with ``--seeds 2`` and the default placement, interleaved, each

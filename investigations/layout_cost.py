@@ -1,7 +1,7 @@
 """What the shape of a leaf costs XLA's CPU loops: optax's Adam and the head's products.
 
 The output layer's kernel is ``[hidden, actions]`` = ``[500, 12]`` per drone, two drones
-vmapped. ``bench/op_profile.py`` finds its Adam update among the step's largest costs.
+vmapped. ``investigations/op_profile.py`` finds its Adam update among the step's largest costs.
 This times, in one ``jit(lax.scan)`` of ``--steps`` steps on one thread, the same numbers
 laid out differently:
 
@@ -13,7 +13,7 @@ laid out differently:
 Each step also scales its inputs, so that nothing is loop-invariant; ``baseline`` is that
 scaling alone. µs per step, best of ``--repeats``.
 
-    PJRT_NPROC=1 python bench/layout_cost.py --out results/bench/layout_cost.json
+    PJRT_NPROC=1 python investigations/layout_cost.py --out results/bench/layout_cost.json
 """
 
 from __future__ import annotations
@@ -109,7 +109,8 @@ def main(argv=None) -> dict:
     import jax
 
     report = {
-        "command": "PJRT_NPROC=1 python bench/layout_cost.py " + " ".join(argv or sys.argv[1:]),
+        "command": "PJRT_NPROC=1 python investigations/layout_cost.py "
+        + " ".join(argv or sys.argv[1:]),
         "backend": jax.default_backend(),
         "jax": jax.__version__,
         "us_per_step": {

@@ -1,10 +1,10 @@
-"""bench/timeline.py's spans, read from the events of a run's processes."""
+"""investigations/timeline.py's spans, read from the events of a run's processes."""
 
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import start_up  # noqa: E402
 import timeline  # noqa: E402
 

@@ -1,8 +1,8 @@
 """Where the seconds of one run go, in every process: timestamps around the driver's calls.
 
-    python bench/timeline.py --seeds 2                     # the default placement
-    python bench/timeline.py --seeds 1                     # one seed, PJRT_NPROC=1
-    git worktree add /tmp/before REV && python bench/timeline.py --checkout /tmp/before
+    python investigations/timeline.py --seeds 2                     # the default placement
+    python investigations/timeline.py --seeds 1                     # one seed, PJRT_NPROC=1
+    git worktree add /tmp/before REV && python investigations/timeline.py --checkout /tmp/before
 
 Runs the command of docs/benchmarks.md ("Both cores") once, with a ``sitecustomize``
 module on ``PYTHONPATH`` that every process of the run loads (the workers inherit the
