@@ -42,6 +42,10 @@ INT32_MAX = 2**31 - 1
 INT32_RANGE = f"an integer in [1, {INT32_MAX}]"
 
 
+#: The largest service area side, metres (float32 distances and gains stay finite).
+MAX_AREA_M = 1e6
+
+
 def require(cond: bool, field: str, value, allowed: str) -> None:
     """Raise ``ValueError`` naming ``field``, ``value`` and the allowed range unless ``cond``."""
     if not cond:
@@ -109,8 +113,13 @@ class EnvConfig:
             require(_is_int(value) and 1 <= value <= INT32_MAX, name, value, INT32_RANGE)
         n = self.num_power_levels
         require(_is_int(n) and n >= 2, "num_power_levels", n, "an integer >= 2")
+        # Distances are squared in float32: past 1e6 m (a 1000 km cell) the gains of a
+        # large area underflow and overflow into NaN rewards.
         require(
-            math.isfinite(self.area_m) and self.area_m > 0, "area_m", self.area_m, "a float > 0"
+            math.isfinite(self.area_m) and 0 < self.area_m <= MAX_AREA_M,
+            "area_m",
+            self.area_m,
+            f"a float in (0, {MAX_AREA_M:g}] metres",
         )
         spacing = self.lattice_spacing_m
         require(

@@ -19,6 +19,7 @@ USERS = [[100.0, 100.0], [400.0, 350.0]]
         ({"lattice_spacing_m": 30.0}, "lattice_spacing_m"),
         ({"lattice_spacing_m": 0.0}, "lattice_spacing_m"),
         ({"area_m": float("nan")}, "area_m"),
+        ({"area_m": 1e300, "lattice_spacing_m": 1e300}, "area_m"),  # NaN rewards in float32
         ({"episode_length": 0}, "episode_length"),
         ({"mu_mode": "exact"}, "mu_mode"),
         ({"beta_convention": "db"}, "beta_convention"),

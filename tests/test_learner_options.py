@@ -215,7 +215,10 @@ def test_options_in_the_lazy_row_path_match_dense_adam():
         ("target_tau", 0.0, "(0, 1]"),
         ("target_tau", 1.5, "(0, 1]"),
         ("loss", "l1", "'squared', 'huber'"),
-        ("huber_delta", 0.0, "a float > 0"),
+        ("huber_delta", 0.0, "a float in (0, 3.4e+38]"),
+        ("huber_delta", 1e300, "a float in (0, 3.4e+38]"),  # finite in float64 only
+        ("learning_rate", 1e300, "a float in (0, 3.4e+38]"),
+        ("shaping_weight", 1e300, "a float in [0, 3.4e+38]"),
         ("double_dqn", 1, "True or False"),
         ("exploring_starts", "yes", "True or False"),
     ],

@@ -185,11 +185,13 @@ def _check_sizes(cfg: DQNConfig) -> None:
 
 def _check_schedule(cfg: DQNConfig) -> None:
     """Learning rate, discount and the ε schedule (finite in float32)."""
+    # Every float the trainer computes with is float32: a value finite in float64 only
+    # would train into NaN.
     require(
-        math.isfinite(cfg.learning_rate) and cfg.learning_rate > 0,
+        math.isfinite(cfg.learning_rate) and 0 < cfg.learning_rate <= FLOAT32_MAX,
         "learning_rate",
         cfg.learning_rate,
-        "a float > 0",
+        f"a float in (0, {FLOAT32_MAX:.3g}]",
     )
     require(0 <= cfg.discount <= 1, "discount", cfg.discount, "[0, 1]")
     require(0 <= cfg.eps_end <= 1, "eps_end", cfg.eps_end, "[0, 1]")
@@ -259,19 +261,19 @@ def _check_options(cfg: DQNConfig) -> None:
         "use obs_mode='features' or 'relative')",
     )
     require(
-        math.isfinite(cfg.huber_delta) and cfg.huber_delta > 0,
+        math.isfinite(cfg.huber_delta) and 0 < cfg.huber_delta <= FLOAT32_MAX,
         "huber_delta",
         cfg.huber_delta,
-        "a float > 0",
+        f"a float in (0, {FLOAT32_MAX:.3g}]",
     )
     require(0 < cfg.target_tau <= 1, "target_tau", cfg.target_tau, "(0, 1]")
     require(
         isinstance(cfg.shaping_weight, (int, float))
         and math.isfinite(cfg.shaping_weight)
-        and cfg.shaping_weight >= 0,
+        and 0 <= cfg.shaping_weight <= FLOAT32_MAX,
         "shaping_weight",
         cfg.shaping_weight,
-        "a float >= 0",
+        f"a float in [0, {FLOAT32_MAX:.3g}]",
     )
     _check_team_spirit(cfg)
     if cfg.exploring_starts:
