@@ -107,3 +107,10 @@ def test_the_figure_draws(tiny_run, tmp_path):
     diagnose.main([str(tiny_run), "--out", str(path)])
     out = figure.main([str(path)])
     assert out.stat().st_size > 1000 and out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_correlation_of_a_constant_play_is_none():
+    """A policy that never moves has a constant Q: no correlation, and never a NaN in JSON."""
+    steady = np.full(50, 3.3, np.float32)  # float32 rounding leaves a nonzero std
+    assert diagnose._correlation(steady, np.arange(50.0)) is None
+    assert diagnose._correlation(np.arange(5.0), -2 * np.arange(5.0)) == pytest.approx(-1.0)

@@ -118,9 +118,13 @@ def value_terms(trace: dict, discount: float, length: int) -> dict:
 
 
 def _correlation(x: np.ndarray, y: np.ndarray) -> float | None:
-    if np.std(x) == 0 or np.std(y) == 0:
+    """Pearson's r, ``None`` where either side is constant (a policy that never moves)."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    dx, dy = x - x.mean(), y - y.mean()
+    norm = np.sqrt(np.sum(dx * dx) * np.sum(dy * dy))
+    if not norm > 1e-12 * max(1.0, np.abs(x).max() * np.abs(y).max()) * len(x):
         return None
-    return float(np.corrcoef(x, y)[0, 1])
+    return float(np.sum(dx * dy) / norm)
 
 
 def agent_summary(terms: dict, agent: int) -> dict:
