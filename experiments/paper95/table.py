@@ -2,6 +2,9 @@
 
     python experiments/paper95/table.py a   # results/paper95/screen-a.json, and Markdown
 
+Scale (b) keeps one folder per seed (``results/paper95/b/NAME/sSEED/``); a row pools the
+seeds that have finished.
+
 Per candidate (the order of candidates.txt): the seeds whose final 50-episode average
 reaches 90 % and 95 % of the relaxed optimum, its mean and worst seed, the greedy policy's
 settled value as a fraction of the exact optimum (mean, and the seeds at >= 95 %), and
@@ -29,18 +32,23 @@ def candidates() -> list[tuple[str, str]]:
     return rows
 
 
-def row(folder: Path, name: str, flags: str) -> dict:
-    headline = json.loads((folder / "headline.json").read_text())
-    evaluate = json.loads((folder / "evaluate.json").read_text())
-    diagnosis = json.loads((folder / "diagnose.json").read_text())
-    final = np.asarray(headline["final_fraction_of_relaxed"])
-    greedy = np.asarray(evaluate["greedy_final_fraction_of_exact_lattice"])
-    ratios = [
-        agent["epsilon"]["q_over_return"]
-        for seed in diagnosis["seeds"]
-        for agent in seed["agents"]
-        if agent["epsilon"]["q_over_return"] is not None
-    ]
+def row(folders: list[Path], name: str, flags: str) -> dict:
+    """One candidate's row from its folders: one run of many seeds, or one run per seed."""
+    final, greedy, ratios, relaxed = [], [], [], None
+    for folder in folders:
+        headline = json.loads((folder / "headline.json").read_text())
+        evaluate = json.loads((folder / "evaluate.json").read_text())
+        diagnosis = json.loads((folder / "diagnose.json").read_text())
+        final += headline["final_fraction_of_relaxed"]
+        greedy += evaluate["greedy_final_fraction_of_exact_lattice"]
+        relaxed = headline["relaxed_per_step"]
+        ratios += [
+            agent["epsilon"]["q_over_return"]
+            for seed in diagnosis["seeds"]
+            for agent in seed["agents"]
+            if agent["epsilon"]["q_over_return"] is not None
+        ]
+    final, greedy = np.asarray(final), np.asarray(greedy)
     return {
         "name": name,
         "flags": flags,
@@ -54,7 +62,7 @@ def row(folder: Path, name: str, flags: str) -> dict:
         "greedy_seeds_at_95_percent_of_exact": int(np.sum(greedy >= 0.95)),
         "greedy_fraction_of_exact_per_seed": greedy.tolist(),
         "epsilon_play_q_over_return_median": float(np.median(ratios)) if ratios else None,
-        "relaxed_per_step": headline["relaxed_per_step"],
+        "relaxed_per_step": relaxed,
     }
 
 
@@ -85,11 +93,14 @@ def main(argv=None) -> int:
         return 2
     scale = argv[0]
     base = ROOT / "results" / "paper95" / scale
-    rows = [
-        row(base / name, name, flags)
-        for name, flags in candidates()
-        if (base / name / "diagnose.json").exists()
-    ]
+    rows = []
+    for name, flags in candidates():
+        folder = base / name
+        folders = sorted(f for f in folder.glob("s*") if (f / "diagnose.json").exists())
+        if (folder / "diagnose.json").exists():
+            folders = [folder]
+        if folders:
+            rows.append(row(folders, name, flags))
     out = ROOT / "results" / "paper95" / f"screen-{scale}.json"
     out.write_text(json.dumps({"scale": scale, "candidates": rows}, indent=1) + "\n")
     print(markdown(rows))
