@@ -68,3 +68,27 @@ __all__ = [
     "stream_reward",
     "validate_params",
 ]
+
+
+def _register_gymnasium() -> None:
+    """Make ``gymnasium.make("jaxuav/UAVMIMO-v0")`` work after ``import jaxuav`` alone.
+
+    Only the entry point's name is registered, so the adapter (and the host core it jits)
+    is imported when an environment is made, not here. ``max_episode_steps`` is the default
+    ``episode_length``; the environment truncates its own episodes at its config's.
+    """
+    import importlib.util
+
+    if importlib.util.find_spec("gymnasium") is None:
+        return
+    import gymnasium
+
+    if "jaxuav/UAVMIMO-v0" not in gymnasium.registry:
+        gymnasium.register(
+            "jaxuav/UAVMIMO-v0",
+            entry_point="jaxuav.wrappers.gymnasium_env:GymnasiumEnv",
+            max_episode_steps=EnvConfig().episode_length,
+        )
+
+
+_register_gymnasium()

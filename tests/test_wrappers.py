@@ -190,3 +190,16 @@ def test_pettingzoo_and_gymnasium_see_the_same_episode():
         gym_obs, reward, *_ = gym_env.step(np.asarray(action))
         np.testing.assert_array_equal([obs["uav_0"], obs["uav_1"]], gym_obs)
         np.testing.assert_allclose(rewards["uav_0"], reward, rtol=1e-6)
+
+
+def test_import_jaxuav_registers_the_gymnasium_id():
+    """A fresh interpreter: ``import jaxuav`` alone makes the id known, with its time limit."""
+    import subprocess
+    import sys
+
+    code = (
+        "import gymnasium, jaxuav; env = gymnasium.make('jaxuav/UAVMIMO-v0'); "
+        "print(env.spec.max_episode_steps, type(env.unwrapped).__name__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["2000", "GymnasiumEnv"]

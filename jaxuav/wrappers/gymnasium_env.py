@@ -13,7 +13,9 @@ Episodes are truncated after ``episode_length`` steps, never terminated.
 so the same seed replays the same episode. ``render()`` (``render_mode="rgb_array"``)
 returns drones, users and their association as an RGB array.
 
-Importing this module registers ``"jaxuav/UAVMIMO-v0"`` with ``gymnasium.make``.
+``import jaxuav`` registers ``"jaxuav/UAVMIMO-v0"`` with ``gymnasium.make`` (with
+``max_episode_steps`` the default ``episode_length``, 2000; pass ``max_episode_steps`` to
+``gymnasium.make`` beside a ``cfg`` of another length).
 """
 
 from __future__ import annotations
@@ -94,4 +96,7 @@ class GymnasiumEnv(gymnasium.Env):
         return None
 
 
-gymnasium.register(ENV_ID, entry_point=GymnasiumEnv)
+if ENV_ID not in gymnasium.registry:  # ``import jaxuav`` registers it by name already
+    gymnasium.register(
+        ENV_ID, entry_point=GymnasiumEnv, max_episode_steps=EnvConfig().episode_length
+    )
