@@ -6,9 +6,11 @@ Scale (b) keeps one folder per seed (``results/paper95/b/NAME/sSEED/``); a row p
 seeds that have finished.
 
 Per candidate (the order of candidates.txt): the seeds whose final 50-episode average
-reaches 90 % and 95 % of the relaxed optimum, its mean and worst seed, the greedy policy's
-settled value as a fraction of the exact optimum (mean, and the seeds at >= 95 %), and
-the diagnosis's Q over the realised return along ε-play (median over seeds and agents).
+reaches 90 % and 95 % of the relaxed optimum, its mean and worst seed, the seeds whose
+greedy episode from the reset averages >= 95 % of relaxed (the paper's measure played
+without exploration), the greedy policy's settled value as a fraction of the exact optimum
+(mean, and the seeds at >= 95 %), and the diagnosis's Q over the realised return along
+ε-play (median over seeds and agents).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ def candidates() -> list[tuple[str, str]]:
 
 def row(folders: list[Path], name: str, flags: str) -> dict:
     """One candidate's row from its folders: one run of many seeds, or one run per seed."""
-    final, greedy, ratios, relaxed = [], [], [], None
+    final, greedy, episode, ratios, relaxed = [], [], [], [], None
     for folder in folders:
         headline = json.loads((folder / "headline.json").read_text())
         evaluate = json.loads((folder / "evaluate.json").read_text())
@@ -42,13 +44,14 @@ def row(folders: list[Path], name: str, flags: str) -> dict:
         final += headline["final_fraction_of_relaxed"]
         greedy += evaluate["greedy_final_fraction_of_exact_lattice"]
         relaxed = headline["relaxed_per_step"]
+        episode += [v / relaxed for v in evaluate["mean_reward_per_step_per_seed"]]
         ratios += [
             agent["epsilon"]["q_over_return"]
             for seed in diagnosis["seeds"]
             for agent in seed["agents"]
             if agent["epsilon"]["q_over_return"] is not None
         ]
-    final, greedy = np.asarray(final), np.asarray(greedy)
+    final, greedy, episode = np.asarray(final), np.asarray(greedy), np.asarray(episode)
     return {
         "name": name,
         "flags": flags,
@@ -58,6 +61,8 @@ def row(folders: list[Path], name: str, flags: str) -> dict:
         "mean_fraction_of_relaxed": float(final.mean()),
         "worst_fraction_of_relaxed": float(final.min()),
         "final_fraction_of_relaxed_per_seed": final.tolist(),
+        "greedy_episode_fraction_of_relaxed_per_seed": episode.tolist(),
+        "greedy_episode_seeds_at_95_percent_of_relaxed": int(np.sum(episode >= 0.95)),
         "greedy_fraction_of_exact_mean": float(greedy.mean()),
         "greedy_seeds_at_95_percent_of_exact": int(np.sum(greedy >= 0.95)),
         "greedy_fraction_of_exact_per_seed": greedy.tolist(),
@@ -68,9 +73,9 @@ def row(folders: list[Path], name: str, flags: str) -> dict:
 
 def markdown(rows: list[dict]) -> str:
     lines = [
-        "| candidate | flags | ≥ 90 % | ≥ 95 % | mean | worst | greedy, % of exact "
-        "(≥ 95 %) | Q / return |",
-        "|---|---|---|---|---|---|---|---|",
+        "| candidate | flags | ≥ 90 % | ≥ 95 % | mean | worst | greedy episode ≥ 95 % "
+        "| greedy settled, % of exact (≥ 95 %) | Q / return |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         n = r["seeds"]
@@ -79,6 +84,7 @@ def markdown(rows: list[dict]) -> str:
             f"| {r['name']} | `{r['flags'] or '(preset)'}` | {r['seeds_at_90_percent']}/{n} "
             f"| {r['seeds_at_95_percent']}/{n} | {100 * r['mean_fraction_of_relaxed']:.1f} % "
             f"| {100 * r['worst_fraction_of_relaxed']:.1f} % "
+            f"| {r['greedy_episode_seeds_at_95_percent_of_relaxed']}/{n} "
             f"| {100 * r['greedy_fraction_of_exact_mean']:.1f} % "
             f"({r['greedy_seeds_at_95_percent_of_exact']}/{n}) "
             f"| {'—' if ratio is None else f'{ratio:.2f}'} |"
