@@ -341,6 +341,12 @@ def step_env(
     return observe(state, cfg, params), state, out["agent_reward"], jnp.zeros((), bool), info
 
 
+def time_limit_reached(time, cfg: EnvConfig):
+    """Whether an episode ``time`` steps old ends by truncation: the one rule of the
+    environment and its adapters (docs/model.md §5). Works on JAX and numpy values."""
+    return time >= cfg.episode_length
+
+
 def reset(key: jax.Array, params: EnvParams, cfg: EnvConfig) -> tuple[jax.Array, EnvState]:
     """Public reset: ``(obs, state)``; see :func:`reset_env`."""
     return reset_env(key, params, cfg)
@@ -361,7 +367,7 @@ def step(
     """
     key_step, key_reset = jax.random.split(key)
     obs_step, state_step, reward, terminated, info = step_env(key_step, state, action, params, cfg)
-    truncated = state_step.time >= cfg.episode_length
+    truncated = time_limit_reached(state_step.time, cfg)
     done = terminated | truncated
     obs_reset, state_reset = reset_env(key_reset, params, cfg)
     state = jax.tree.map(lambda r, s: jax.lax.select(done, r, s), state_reset, state_step)

@@ -14,7 +14,14 @@ import jax
 import numpy as np
 
 from jaxuav.config import EnvConfig, EnvParams, default_params, validate_params
-from jaxuav.env import network_reward, reset_env, step_env, uav_xy_m, users_xy_m
+from jaxuav.env import (
+    network_reward,
+    reset_env,
+    step_env,
+    time_limit_reached,
+    uav_xy_m,
+    users_xy_m,
+)
 from jaxuav.render import render_rgb
 
 #: ``info`` entries passed on to the adapters' callers, as numpy arrays.
@@ -93,7 +100,7 @@ class HostEnv:
         actions = self.check_actions(actions)
         self._key, self.state, out = self._advance(self._key, self.state, actions, self.params)
         obs, reward, time, info = jax.device_get(out)
-        return obs, reward, int(time) >= self.cfg.episode_length, info
+        return obs, reward, bool(time_limit_reached(int(time), self.cfg)), info
 
     def render(self, size: int = 400) -> np.ndarray:
         """``[size, size, 3]`` uint8 picture of the current state (see :mod:`jaxuav.render`)."""

@@ -48,6 +48,7 @@ from jaxuav.env import (
     observation_space,
     observe,
     reset_env,
+    time_limit_reached,
 )
 from jaxuav.env import step_env as core_step_env
 
@@ -130,7 +131,7 @@ class JaxMARLEnv(MultiAgentEnv):
         obs, state, reward, terminated, info = core_step_env(
             key, state, action, self.params, self.cfg
         )
-        truncated = state.time >= self.cfg.episode_length
+        truncated = time_limit_reached(state.time, self.cfg)
         done = terminated | truncated
         per_agent = self._per_agent_obs(obs)
         infos = dict(info)
