@@ -263,9 +263,12 @@ def test_cli_end_to_end_and_no_silent_overwrite(tmp_path, capsys):
         cli.main(argv)
     assert "already exists" in capsys.readouterr().err
     assert (run_dir / "metrics.npz").read_bytes() == before
-    cli.main(argv + ["--overwrite", "--no-plot"])
+    summary = cli.main(argv + ["--overwrite", "--no-plot"])
     result = evaluate(run_dir)
     assert len(result["mean_reward_per_step_per_seed"]) == 2
+    # The summary's greedy settled fraction is train.evaluate's, and its line says it.
+    assert summary[cli.GREEDY_KEY] == result[cli.GREEDY_KEY]
+    assert "greedy policy settles at" in capsys.readouterr().out
     np.testing.assert_allclose(
         result["greedy_final_fraction_of_exact_lattice"],
         np.asarray(result["greedy_final_reward_per_step_per_seed"])
