@@ -1,6 +1,7 @@
 """The screen's table from the files ``screen.sh`` writes under ``results/paper95/SCALE/``.
 
     python experiments/paper95/table.py a   # results/paper95/screen-a.json, and Markdown
+    python experiments/paper95/table.py a --docs   # also the table in docs/results.md
 
 Scale (b) keeps one folder per seed (``results/paper95/b/NAME/sSEED/``); a row pools the
 seeds that have finished.
@@ -92,10 +93,22 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def write_into_docs(scale: str, table: str) -> None:
+    """Replace the table between docs/results.md's markers of this scale."""
+    docs = ROOT / "docs" / "results.md"
+    start, end = f"<!-- paper95 screen-{scale} -->", f"<!-- /paper95 screen-{scale} -->"
+    text = docs.read_text()
+    before, rest = text.split(start, 1)
+    _, after = rest.split(end, 1)
+    docs.write_text(f"{before}{start}\n{table}\n{end}{after}")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    docs = "--docs" in argv
+    argv = [a for a in argv if a != "--docs"]
     if len(argv) != 1 or argv[0] not in ("a", "b"):
-        print("error: SCALE: allowed a or b", file=sys.stderr)
+        print("error: SCALE: allowed a or b (and --docs)", file=sys.stderr)
         return 2
     scale = argv[0]
     base = ROOT / "results" / "paper95" / scale
@@ -109,7 +122,10 @@ def main(argv=None) -> int:
             rows.append(row(folders, name, flags))
     out = ROOT / "results" / "paper95" / f"screen-{scale}.json"
     out.write_text(json.dumps({"scale": scale, "candidates": rows}, indent=1) + "\n")
-    print(markdown(rows))
+    table = markdown(rows)
+    print(table)
+    if docs:
+        write_into_docs(scale, table)
     return 0
 
 
