@@ -21,6 +21,9 @@ esac
 want=("$@")
 one() {  # NAME RUN_DIR RESULTS_DIR [MORE FLAGS]: train (unless finished), then measure
   local name=$1 run=$2 out=$3; shift 3
+  if [ -f "$out/diagnose.json" ] && [ -z "${RERUN:-}" ]; then  # measured and committed
+    echo "$name $out kept (RERUN=1 trains it again)"; return
+  fi
   mkdir -p "$out"
   if [ ! -f "$run/params.msgpack" ]; then
     PJRT_NPROC=1 python -m train.dqn "${base[@]}" "${extra[@]}" "$@" --devices 1 --no-plot \
