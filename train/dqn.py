@@ -32,8 +32,7 @@ import jaxuav
 from train import compile_share, driver, flags, io, rundir, sharding, signals, workers
 from train.config import PRESETS, DQNConfig, check_seeds, preset
 from train.errors import fail, file_errors_as_one_line
-from train.learner import make_env
-from train.references import reference_values
+from train.references import benchmarks
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -118,19 +117,6 @@ def config_from_args(args):
     return preset(args.preset, env_overrides=env_overrides, **overrides)
 
 
-def benchmarks(config, log=None) -> dict:
-    """Per-step reference values of a run's configuration, for ``benchmarks.json``.
-
-    The relaxed bound, the exact lattice optimum where it can be enumerated, and the
-    best-response heuristic (the best known feasible value where it cannot); the figure
-    draws them ``× steps_per_episode``. See :mod:`train.references`.
-    """
-    _, env_params = make_env(config)
-    return reference_values(
-        env_params, config.env, jax.random.key(0), heuristics=("best_response",), log=log
-    )
-
-
 def _log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
@@ -185,6 +171,36 @@ def greedy_settled(run_dir: Path) -> dict:
 
     result = evaluate(run_dir)
     return {GREEDY_KEY: result[GREEDY_KEY]} if GREEDY_KEY in result else {}
+
+
+def print_seeds(summary: dict, steps_per_episode: int) -> None:
+    """One line per seed: its final average against the optima, where its greedy policy settles."""
+    best = "exact optimum" if "fraction_of_exact_per_seed" in summary else "best known value"
+    for seed, value in enumerate(summary["final_mean_reward_per_step_per_seed"]):
+        fractions = [
+            f"{100 * summary[key][seed]:.1f} % of the {label}"
+            for key, label in (
+                ("fraction_of_relaxed_per_seed", "relaxed optimum"),
+                ("fraction_of_exact_per_seed", "exact lattice optimum"),
+                ("fraction_of_best_response_per_seed", "best response"),
+            )
+            if key in summary
+            and (
+                key != "fraction_of_best_response_per_seed"
+                or "fraction_of_exact_per_seed" not in summary
+            )
+        ]
+        settled = summary.get(GREEDY_KEY)
+        print(
+            f"seed {seed}: final {summary['final_window_episodes']}-episode mean "
+            f"{value:.4f} per step ({value * steps_per_episode:.1f} per episode)"
+            + "".join(", " + f for f in fractions)
+            + (
+                f"; greedy policy settles at {100 * settled[seed]:.1f} % of the {best}"
+                if settled
+                else ""
+            )
+        )
 
 
 def _default_placement(args, argv, early):
@@ -388,32 +404,7 @@ def _main(args, given: set[str], t0) -> dict:
             summary["figure"] = str(plot_run(run_dir, lines=lines))
         except ImportError as err:  # matplotlib is the [figures] extra
             summary["figure"] = f"skipped: {err}"
-    best = "exact optimum" if "fraction_of_exact_per_seed" in summary else "best known value"
-    for seed, value in enumerate(summary["final_mean_reward_per_step_per_seed"]):
-        fractions = [
-            f"{100 * summary[key][seed]:.1f} % of the {label}"
-            for key, label in (
-                ("fraction_of_relaxed_per_seed", "relaxed optimum"),
-                ("fraction_of_exact_per_seed", "exact lattice optimum"),
-                ("fraction_of_best_response_per_seed", "best response"),
-            )
-            if key in summary
-            and (
-                key != "fraction_of_best_response_per_seed"
-                or "fraction_of_exact_per_seed" not in summary
-            )
-        ]
-        settled = summary.get(GREEDY_KEY)
-        print(
-            f"seed {seed}: final {summary['final_window_episodes']}-episode mean "
-            f"{value:.4f} per step ({value * config.steps_per_episode:.1f} per episode)"
-            + "".join(", " + f for f in fractions)
-            + (
-                f"; greedy policy settles at {100 * settled[seed]:.1f} % of the {best}"
-                if settled
-                else ""
-            )
-        )
+    print_seeds(summary, config.steps_per_episode)
     print(json.dumps(summary, default=lambda x: np.asarray(x).tolist()))
     return summary
 

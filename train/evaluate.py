@@ -117,7 +117,7 @@ def _benchmarks(run_dir: Path, config) -> dict | None:
     try:
         return io.load_json(path)
     except io.RunFileError as err:
-        from train.dqn import benchmarks
+        from train.references import benchmarks
 
         print(f"{err}: recomputing it", file=sys.stderr)
         return benchmarks(config)

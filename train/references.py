@@ -18,6 +18,21 @@ from jaxuav import optimum
 EXACT_LIMIT = 2e7
 
 
+def benchmarks(config, log=None) -> dict:
+    """Per-step reference values of a run's configuration, for ``benchmarks.json``.
+
+    The relaxed bound, the exact lattice optimum where it can be enumerated, and the
+    best-response heuristic (the best known feasible value where it cannot); the figure
+    draws them ``× steps_per_episode``.
+    """
+    from train.learner import make_env
+
+    _, env_params = make_env(config)
+    return reference_values(
+        env_params, config.env, jax.random.key(0), heuristics=("best_response",), log=log
+    )
+
+
 def reference_values(
     params,
     cfg,
