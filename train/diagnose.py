@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxuav
-from train import driver, io, metrics_log, team
+from train import io, metrics_log, team
 from train.errors import fail, file_errors_as_one_line
 from train.evaluate import EVALUATION_SEED, load_params
 from train.learner import epsilon as dqn_epsilon
@@ -269,8 +269,7 @@ def main(argv=None) -> dict:
     if args.out is not None and (args.out.exists() or not args.out.parent.is_dir()):
         fail(f"--out {args.out}: allowed a new file in an existing directory")
     try:
-        driver.load_run(args.run_dir)
-        load_params(args.run_dir)
+        load_params(args.run_dir)  # every run file is checked before anything compiles
     except ValueError as err:
         fail(str(err))
     with file_errors_as_one_line():

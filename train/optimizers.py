@@ -276,7 +276,7 @@ def for_trainer(config, network, one_hot: bool):
     loss = TDLoss(network, config.double_dqn, config.loss, config.huber_delta)
     opt = make_optimizer(config, one_hot)
     if isinstance(opt, LazyAdam):
-        return LazyRows(opt, loss, getattr(config, "train_every", 1))
+        return LazyRows(opt, loss, config.train_every)
     if isinstance(opt, SparseAdam):
         return SparseRows(opt, loss)
     return DenseAdam(opt, loss)
