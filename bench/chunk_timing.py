@@ -18,14 +18,14 @@ def chunk_times(config, num_seeds: int, repeats: int, mesh=None) -> list[float]:
     """Seconds per call of the driver's compiled chunk, in the run's steady state.
 
     ``config.chunk_episodes`` episodes per call; ``mesh`` shards the seeds
-    (:func:`train.sharding.seed_mesh`). The first call compiles, warms up and fills
+    (:func:`train.run.sharding.seed_mesh`). The first call compiles, warms up and fills
     the memory; then the Adam step count jumps to that of :func:`steady_episode`
-    (:func:`train.learner.continue_at`) and the timed calls play on from there.
+    (:func:`train.algos.dqn.continue_at`) and the timed calls play on from there.
     """
     import jax
 
-    from train import driver, sharding
-    from train.learner import continue_at, seed_keys
+    from train.algos.dqn import continue_at, seed_keys
+    from train.run import driver, sharding
 
     init_seeds, run_seeds = driver.compiled_chunk(config, mesh)
     carry = init_seeds(seed_keys(0, num_seeds))

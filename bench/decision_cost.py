@@ -34,10 +34,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jaxuav  # noqa: E402
 from jaxuav import optimum  # noqa: E402
 from jaxuav.drops import sample_drops  # noqa: E402
-from train import io  # noqa: E402
+from train.algos.dqn import epsilon_greedy, make_env, make_network  # noqa: E402
 from train.evaluate import load_params, rollout  # noqa: E402
-from train.learner import epsilon_greedy, make_env, make_network  # noqa: E402
 from train.references import EXACT_LIMIT  # noqa: E402
+from train.run import io  # noqa: E402
 
 
 def _timed(fn, repeats: int) -> list[float]:

@@ -31,10 +31,10 @@ def measure(size, seeds_list, episode_length, repeats) -> dict:
     from chunk_timing import chunk_times
 
     import jaxuav
-    from train import driver
+    from train.algos.dqn import make_env
     from train.config import preset
-    from train.learner import make_env
     from train.references import reference_values
+    from train.run import driver
 
     uavs, users, pilots, levels = size
     cfg = preset(

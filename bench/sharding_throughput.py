@@ -27,8 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def measure(devices: int, optimizer: str, seeds: int, episode_length: int, repeats: int) -> dict:
     from chunk_timing import chunk_times
 
-    from train import sharding
     from train.config import preset
+    from train.run import sharding
 
     cfg = preset(
         "paper",

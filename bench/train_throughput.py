@@ -10,9 +10,9 @@ reference measured in the same run:
 * ``reference``: the same algorithm written the straightforward way: a dense
   ``one_hot(state) @ W1`` input layer and ``optax.adam``;
 * ``ours``: the default optimiser ``"adam"``, the paper's Adam computed lazily and
-  exactly on the one-hot layer (:mod:`train.lazy_adam`);
+  exactly on the one-hot layer (:mod:`train.optim.lazy_adam`);
 * ``ours_tree_head``: ``ours`` with the head's Adam on optax's tree of leaves (the
-  layout before the head was raveled, :mod:`train.lazy_adam`), to measure that change
+  layout before the head was raveled, :mod:`train.optim.lazy_adam`), to measure that change
   in the same run;
 * ``ours_dense``: ``"adam_dense"``, the row-gather input layer with ``optax.adam``;
 * ``ours_sparse``: the opt-in ``sparse_adam`` (a different algorithm);
@@ -70,8 +70,8 @@ def prepare_variant(variant: str, seeds: int, episode_length: int):
     import jax.numpy as jnp
     from chunk_timing import steady_episode
 
+    from train.algos.dqn import continue_at, make_chunk, seed_keys, steady_chunk
     from train.config import preset
-    from train.learner import continue_at, make_chunk, seed_keys, steady_chunk
 
     class DenseOneHotQNetwork(nn.Module):
         num_states: int
@@ -101,12 +101,12 @@ def prepare_variant(variant: str, seeds: int, episode_length: int):
 
         return play_anchor, compile_s
     if variant == "ours_tree_head":  # this process only: each variant runs in its own
-        import train.optimizers
+        import train.algos.td
 
-        class TreeHeadLazyAdam(train.optimizers.LazyAdam):
+        class TreeHeadLazyAdam(train.algos.td.LazyAdam):
             ravel_head = False
 
-        train.optimizers.LazyAdam = TreeHeadLazyAdam
+        train.algos.td.LazyAdam = TreeHeadLazyAdam
     cfg = preset(
         "paper",
         num_episodes=1,

@@ -22,8 +22,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from figures.panel import save_png  # noqa: E402
-from train import io  # noqa: E402
-from train.errors import fail, file_errors_as_one_line  # noqa: E402
+from train.run import io  # noqa: E402
+from train.run.errors import fail, file_errors_as_one_line  # noqa: E402
 
 KEYS = ("greedy_final_fraction_per_drop", "user_xy_m_per_drop", "greedy_final_uav_xy_m_per_drop")
 

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from train import io, metrics_log
-from train.errors import fail
+from train.run import io, metrics_log
+from train.run.errors import fail
 
 THRESHOLDS = (0.5, 0.6, 0.9, 0.95)
 

@@ -22,8 +22,8 @@ matplotlib.use("agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from train import io  # noqa: E402
-from train.errors import fail, file_errors_as_one_line  # noqa: E402
+from train.run import io  # noqa: E402
+from train.run.errors import fail, file_errors_as_one_line  # noqa: E402
 
 PARTS = ("panel", "ablation")
 

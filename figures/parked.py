@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from train import driver, io
-from train.errors import fail, file_errors_as_one_line
+from train.run import driver, io
+from train.run.errors import fail, file_errors_as_one_line
 
 #: A drone within this distance of its start point counts as on it (the lattice step is
 #: tens of metres, so this is "did not move" up to float32 rounding).
@@ -47,7 +47,7 @@ def parked_share(final_xy_m: np.ndarray, start_xy_m: np.ndarray, window: int) ->
 
 def run_share(run_dir: Path, window: int) -> np.ndarray:
     """:func:`parked_share` of one run directory."""
-    from train.learner import make_env
+    from train.algos.dqn import make_env
 
     config, _ = driver.load_run(run_dir)
     if config.exploring_starts or config.env.start != "corners":

@@ -11,7 +11,7 @@ throughput over all rounds (every run's steps over every run's seconds):
 
 * ``seeds1_one_thread``: ``--seeds 1`` under ``PJRT_NPROC=1`` (the reference);
 * ``seedsS_default``: ``--seeds S`` with the default placement (one single-threaded
-  worker process per core, :mod:`train.workers`);
+  worker process per core, :mod:`train.run.workers`);
 * ``seedsS_one_device``: ``--seeds S --devices 1`` with XLA's default thread pool (how
   ``train.dqn`` ran before it used the cores by default);
 * ``seeds1_one_thread_checkout`` and ``seedsS_default_checkout`` (with ``--checkout
@@ -235,7 +235,7 @@ def _arguments(argv):
     if args.repeats < 1:
         raise SystemExit(f"--repeats {args.repeats} is out of range: allowed an integer >= 1")
     if args.counters and (why := counters.available()) is not None:
-        from train.errors import fail
+        from train.run.errors import fail
 
         fail(f"--counters: {why}")
     return args

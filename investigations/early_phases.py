@@ -31,8 +31,8 @@ def child(barrier: Path, count: int, episodes: int) -> None:
     import jax.numpy as jnp
     import numpy as np
 
+    from train.algos.dqn import make_chunk, seed_keys
     from train.config import preset
-    from train.learner import make_chunk, seed_keys
 
     config = preset("paper", num_episodes=max(episodes, 100), chunk_episodes=1)
     init, run = make_chunk(config)

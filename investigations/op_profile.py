@@ -11,7 +11,7 @@ is put in one class by what its HLO computes:
 * ``matmul``: a matrix product (a YNNPACK fusion or XLA's own ``dot``);
 * ``head_elementwise``: an elementwise loop over the output layer's ``[.., 500, 12]``
   kernel, or over the head's Adam vector (``[.., 6512]``: the output layer and the input
-  bias raveled, :mod:`train.lazy_adam`) and the kernel's copy into it
+  bias raveled, :mod:`train.optim.lazy_adam`) and the kernel's copy into it
   (``[.., 6000]``): optax's Adam on the head;
 * ``table_rows``: a loop over 500-wide rows: the gathers and scatters of rows of the
   ``1936 × 500`` tables (the kernel and its lazy moments), the catch-up, the rows' Adam,

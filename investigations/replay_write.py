@@ -1,7 +1,7 @@
 """What the replay memory's write costs a training step: one slot in place, or a masked select.
 
 The trainer writes each step's transition into one slot of the ring
-(:func:`train.replay.add` with the slot from its step number). The earlier write was a
+(:func:`train.algos.replay.add` with the slot from its step number). The earlier write was a
 masked select over the whole memory, ``capacity × transition size`` per step: little for
 the paper's 1000 one-hot indices, most of the step for ``tuned``'s 10 000 feature
 vectors. This times the steady-state chunk (``bench/chunk_timing.py``; 1 seed, one
@@ -56,11 +56,11 @@ def child(name: str, write: str, steps: int, repeats: int) -> dict:
     """µs per step of one steady chunk of ``name`` with the ``write`` replay write."""
     from chunk_timing import chunk_times
 
-    import train.replay
+    import train.algos.replay
 
     if write == "masked":  # this process only: the write without the trainer's slot
-        add = train.replay.add
-        train.replay.add = lambda memory, transition, slot=None: add(memory, transition)
+        add = train.algos.replay.add
+        train.algos.replay.add = lambda memory, transition, slot=None: add(memory, transition)
     config = config_of(name, steps)
     best = min(chunk_times(config, 1, repeats))
     played = config.chunk_episodes * config.steps_per_episode

@@ -9,7 +9,7 @@ from pathlib import Path
 def emit(report: dict, out: Path | None) -> dict:
     """Print ``report``; with ``out``, also write it there (a new file, whole or not at all)."""
     if out:
-        from train.io import atomic_write_json
+        from train.run.io import atomic_write_json
 
         out.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out, report)

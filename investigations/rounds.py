@@ -100,7 +100,7 @@ def main(argv=None) -> dict:
     p.add_argument("files", type=Path, nargs="+", help="cores_throughput JSON reports")
     p.add_argument("--setting", default="seeds2_default")
     args = p.parse_args(argv)
-    from train.errors import fail
+    from train.run.errors import fail
 
     reports = []
     for path in args.files:

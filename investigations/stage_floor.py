@@ -50,11 +50,11 @@ import jax.numpy as jnp
 import numpy as np
 from step_profile import STAGES, make_stage_run
 
-from train.lazy_adam import adam_step
-from train.rows import sum_duplicate_rows
-from train.threefry import unroll_on_cpu
+from train.algos.threefry import unroll_on_cpu
+from train.optim.lazy_adam import adam_step
+from train.optim.rows import sum_duplicate_rows
 
-unroll_on_cpu()  # the trainer's lowering of the random draws (train/threefry.py)
+unroll_on_cpu()  # the trainer's lowering of the random draws (train/algos/threefry.py)
 
 FLOORS = ("scan", "keys", "act", "forward", "grad", "rows_adam", "head_adam", "env")
 AGENTS, STATES, HIDDEN, ACTIONS, BATCH, MEMORY = 2, 1936, 500, 12, 10, 1000
@@ -104,7 +104,7 @@ def init_carry(key, kernel_axes: str = "akh"):
 
 
 def adam(param, grad, mu, nu, count):
-    """The project's Adam arithmetic (:func:`train.lazy_adam.adam_step`) at the floors' rates."""
+    """The project's Adam arithmetic (:func:`train.optim.lazy_adam.adam_step`) at the floors' rates."""
     return adam_step(param, grad, mu, nu, count, LR, B1, B2, EPS)
 
 
@@ -173,8 +173,8 @@ def make_floor(floor: str, steps: int, kernel_axes: str = "akh"):
     level = FLOORS.index(floor)
     env = env_params = env_state = None
     if level >= 7:
+        from train.algos.dqn import make_env
         from train.config import preset
-        from train.learner import make_env
 
         cfg = preset("paper", env_overrides={"episode_length": steps})
         env, env_params = make_env(cfg, training=True)
@@ -312,7 +312,7 @@ def main(argv=None) -> dict:
     }
     print(json.dumps(report, indent=2))
     if args.out:
-        from train.io import atomic_write_json
+        from train.run.io import atomic_write_json
 
         atomic_write_json(args.out, report)
     return report

@@ -1,6 +1,6 @@
 """Where a paper training step's time goes: the steady-state step built up stage by stage.
 
-Each stage adds one part of :func:`train.learner.make_chunk`'s step, with the library's own
+Each stage adds one part of :func:`train.algos.dqn.make_chunk`'s step, with the library's own
 functions and the lazy optimiser's steady phase (where a 50 000-episode run spends more
 than 99.98 % of its steps), to the stages before it, and is timed as one ``jit(lax.scan)``
 of ``--steps`` steps for one seed, vmapped over the two drones as the trainer does:
@@ -42,9 +42,8 @@ def make_stage_run(stage: str, steps: int):
     import jax
     import jax.numpy as jnp
 
-    from train import replay
-    from train.config import preset
-    from train.learner import (
+    from train.algos import replay
+    from train.algos.dqn import (
         continue_at,
         epsilon,
         epsilon_greedy,
@@ -56,7 +55,8 @@ def make_stage_run(stage: str, steps: int):
         seed_keys,
         td_loss_of_q,
     )
-    from train.network import q_from_input_rows
+    from train.algos.network import q_from_input_rows
+    from train.config import preset
 
     level = STAGES.index(stage)
     cfg = preset("paper", num_episodes=1, chunk_episodes=1, env_overrides={"episode_length": steps})

@@ -8,8 +8,8 @@ Runs the command of docs/benchmarks.md ("Both cores") once, with a ``sitecustomi
 module on ``PYTHONPATH`` that every process of the run loads (the workers inherit the
 environment). It records when the interpreter started and, from ``train``'s own modules,
 each call of a compiled program (the first call of each compiles it, or loads process 0's,
-unless it was compiled ahead: ``train.compile_share.SharedProgram.compile``, recorded too),
-each gather (``train.sharding.to_host``), each chunk's files (``train.driver._write_chunk``)
+unless it was compiled ahead: ``train.run.compile_share.SharedProgram.compile``, recorded too),
+each gather (``train.run.sharding.to_host``), each chunk's files (``train.run.driver._write_chunk``)
 and the interpreter's exit. Prints JSON: every process's events in seconds from the
 command's start, and the spans docs/benchmarks.md reads:
 
@@ -47,7 +47,7 @@ def mark(event):
     _log.write(f"{time.time():.4f} {event}\\n")
     _log.flush()
 mark("interpreter start")
-_WRAPPED = {"train.sharding": ("to_host",), "train.driver": ("_write_chunk",)}
+_WRAPPED = {"train.run.sharding": ("to_host",), "train.run.driver": ("_write_chunk",)}
 def _timed(module, name):
     inner = getattr(module, name)
     def call(*args, **kwargs):
@@ -89,7 +89,7 @@ def jax_process_index():
     return sys.modules["jax"].process_index()
 class _Finder(importlib.abc.MetaPathFinder):
     def find_spec(self, fullname, path, target=None):
-        if fullname not in _WRAPPED and fullname != "train.compile_share":
+        if fullname not in _WRAPPED and fullname != "train.run.compile_share":
             return None
         spec = importlib.machinery.PathFinder.find_spec(fullname, path)
         if spec is None:
@@ -99,7 +99,7 @@ class _Finder(importlib.abc.MetaPathFinder):
             execute(module)
             for name in _WRAPPED.get(fullname, ()):
                 _timed(module, name)
-            if fullname == "train.compile_share":
+            if fullname == "train.run.compile_share":
                 _programs(module)
         spec.loader.exec_module = exec_module
         return spec

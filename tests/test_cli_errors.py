@@ -8,7 +8,7 @@ import pytest
 
 from tests.options import DENSE_ADAM
 from train import dqn as cli
-from train import driver, io
+from train.run import driver, io
 
 TINY = ["--preset", "tiny", "--episodes", "2", "--chunk-episodes", "1", "--episode-length", "20"]
 
@@ -118,7 +118,7 @@ def _two_agents_lazy_state():
     """``(one agent's params, the lazy Adam state of two such agents)``: 4 rows, width 3."""
     import jax
 
-    from train.lazy_adam import LazyAdam
+    from train.optim.lazy_adam import LazyAdam
 
     one = {
         "params": {
@@ -136,7 +136,7 @@ def test_a_format_2_lazy_adam_checkpoint_is_migrated():
     import optax
     from jax.flatten_util import ravel_pytree
 
-    from train.lazy_adam import _head_of
+    from train.optim.lazy_adam import _head_of
 
     one, state = _two_agents_lazy_state()
     size = 3 + 3 * 2 + 2

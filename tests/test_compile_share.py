@@ -14,7 +14,7 @@ from pathlib import Path
 import jax
 
 from tests import processes
-from train import compile_share, workers
+from train.run import compile_share, workers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -22,7 +22,7 @@ PROCESS = textwrap.dedent(
     """
     import json, sys
     import jax, jax.numpy as jnp, numpy as np
-    from train import compile_share, sharding
+    from train.run import compile_share, sharding
 
     address, process_id = sys.argv[1], int(sys.argv[2])
     sharding.initialize(address, 2, process_id)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from train import diagnose, dqn
+from train.algos.dqn import make_env
 from train.config import preset
 from train.evaluate import load_params
-from train.learner import make_env
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from figures import figure1  # noqa: E402
-from train import io  # noqa: E402
 from train.config import preset  # noqa: E402
+from train.run import io  # noqa: E402
 
 
 def _fake_run(path, seeds, episodes, offset):

@@ -57,9 +57,9 @@ def test_figures_import_no_trainer_code():
         if module.startswith("figures") and module not in ("figures.episode", "figures.parked"):
             # figures.episode plays a saved policy; figures.parked reads a run's start
             # points from its environment: the figures that need the trainer's modules.
-            # train.io and train.metrics_log read run files, train.errors ends a command:
-            # none of them is trainer code.
-            allowed = ("train.io", "train.metrics_log", "train.errors")
+            # train.run.io and train.run.metrics_log read run files, train.run.errors
+            # ends a command: none of them is trainer code.
+            allowed = ("train.run.io", "train.run.metrics_log", "train.run.errors")
             assert all(t in allowed or t.startswith("figures") for t in targets), targets
 
 

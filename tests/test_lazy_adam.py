@@ -10,8 +10,8 @@ import optax
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from train.lazy_adam import LazyAdam, gauss2
-from train.sparse_adam import SparseAdam
+from train.optim.lazy_adam import LazyAdam, gauss2
+from train.optim.sparse_adam import SparseAdam
 
 NUM_ROWS, WIDTH, BATCH = 300, 16, 10
 LR, B1, B2, EPS = 1e-3, 0.9, 0.999, 1e-8
@@ -202,8 +202,8 @@ def test_phase_thresholds_of_the_paper_betas():
 
 @functools.cache
 def _compiled_quick(optimizer: str, train_every: int = 1):
+    from train.algos.dqn import make_chunk
     from train.config import preset
-    from train.learner import make_chunk
 
     cfg = preset(
         "quick", num_episodes=1, chunk_episodes=1, optimizer=optimizer, train_every=train_every
@@ -222,7 +222,7 @@ def _quick_episode(
     run (``continue_at``). ``perturbation`` scales every parameter by
     ``1 + perturbation`` before the measured episode.
     """
-    from train.learner import continue_at, seed_keys
+    from train.algos.dqn import continue_at, seed_keys
 
     cfg, init, jitted = _compiled_quick(optimizer, train_every)
 
@@ -240,7 +240,7 @@ def _quick_episode(
 @functools.cache
 def _first_quick_episode(optimizer: str, train_every: int = 1):
     """Episode 0 from the seeds' initial carries, computed once per optimiser for every case."""
-    from train.learner import seed_keys
+    from train.algos.dqn import seed_keys
 
     _, init, jitted = _compiled_quick(optimizer, train_every)
     return jitted(init(seed_keys(0, 2)), 1, 0)
@@ -311,7 +311,7 @@ def test_quick_episode_across_the_lazy_phases_is_dense_adams(start_episode):
 )
 def test_training_every_fourth_step_keeps_lazy_adam_exact(start_episode):
     """``train_every=4``: the lazy optimiser's phases and row bound follow the sparser count."""
-    from train.learner import learn_count
+    from train.algos.dqn import learn_count
 
     lazy, distance, float32_distance = _compare(start_episode, train_every=4)
     assert distance <= max(1e-5, 4 * float32_distance)
@@ -392,7 +392,7 @@ def test_the_row_sums_hold_no_reduced_precision_matmul(phase):
 
 
 def test_a_non_finite_gradient_stays_in_its_own_row():
-    from train.rows import sum_duplicate_rows
+    from train.optim.rows import sum_duplicate_rows
 
     rows = jnp.array([3, 3, 5, 7, 3, 1, 1, 0, 9, 2], jnp.int32)
     grads = jnp.ones((BATCH, WIDTH)).at[2, 0].set(jnp.inf).at[5, 1].set(jnp.nan)
@@ -404,8 +404,8 @@ def test_a_non_finite_gradient_stays_in_its_own_row():
 
 
 def test_a_program_compiles_the_phases_its_episodes_reach():
+    from train.algos.dqn import episode_phases, make_learner
     from train.config import preset
-    from train.learner import episode_phases, make_learner
 
     def phases(name, **kw):
         cfg = preset(name, **kw)
@@ -431,7 +431,7 @@ def test_an_episode_across_the_table_switch_plays_as_the_run_time_branches():
     plays every step in the code that branches on the count at run time (``phase=None``).
     They agree to float32 rounding.
     """
-    from train import learner as L
+    from train.algos import dqn as L
     from train.config import preset
 
     # 21 x 21 lattice points, 1 764 states: most rows are not read in an episode.
@@ -574,7 +574,7 @@ def test_the_dense_phase_on_the_drawn_rows_is_dense_adam():
 
 
 def test_a_bound_too_small_leaves_drawn_rows_behind():
-    # The bound is a promise the trainer keeps (train.optimizers.LazyRows.rows_bound);
+    # The bound is a promise the trainer keeps (train.algos.td.LazyRows.rows_bound);
     # this shows that the drawn-rows step depends on it, so the test above tests it.
     rows = np.tile(np.arange(BATCH * 20).reshape(20, BATCH), (3, 1))
     grads = np.ones((rows.shape[0], BATCH, WIDTH))
@@ -585,7 +585,7 @@ def test_a_bound_too_small_leaves_drawn_rows_behind():
 
 
 def test_drawn_rows_are_rebuilt_from_the_moments():
-    from train.lazy_adam import drawn_from_moments
+    from train.optim.lazy_adam import drawn_from_moments
 
     mu = np.zeros((2, 5, 3), np.float32)
     nu = np.zeros((2, 5, 3), np.float32)

@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 import jaxuav
-from train import replay
-from train.config import DQNConfig, preset
-from train.learner import (
+from train.algos import replay
+from train.algos.dqn import (
     continue_at,
     make_chunk,
     make_env,
@@ -18,6 +17,7 @@ from train.learner import (
     td_loss_of_q,
     td_target,
 )
+from train.config import DQNConfig, preset
 
 
 def memory_of(rewards, episode_end, capacity, terminated=None):
@@ -301,7 +301,7 @@ def test_every_option_has_a_flag():
 
 
 def test_coverage_potential_by_hand():
-    from train.shaping import coverage_potential, shaping_term
+    from train.algos.shaping import coverage_potential, shaping_term
 
     drones = jnp.array([[0.0, 0.0], [100.0, 0.0]])
     users = jnp.array([[0.0, 0.0], [100.0, 100.0]])  # nearest drone: 0 m and 100 m away
@@ -313,7 +313,7 @@ def test_coverage_potential_by_hand():
 
 def test_shaping_adds_the_potential_difference_to_the_stored_reward_only():
     import jaxuav
-    from train import learner as L
+    from train.algos import dqn as L
 
     cfg = preset("tiny", shaping_weight=3.0)
     learner = L.make_learner(cfg)
@@ -343,7 +343,7 @@ def test_shaping_adds_the_potential_difference_to_the_stored_reward_only():
 
 
 def test_dueling_head_is_value_plus_centred_advantages():
-    from train.network import QNetwork
+    from train.algos.network import QNetwork
 
     net = QNetwork(num_actions=5, hidden_size=7, dueling=True)
     obs = jax.random.uniform(jax.random.key(0), (3, 4))
@@ -365,7 +365,7 @@ def test_dueling_refuses_the_one_hot_state_by_name():
 
 
 def test_dueling_trains_on_features_and_changes_the_run():
-    from train import learner as L
+    from train.algos import dqn as L
 
     env = {"env_overrides": {"obs_mode": "features"}, "num_episodes": 4}
     cfg = preset("tiny", dueling=True, **env)
@@ -378,7 +378,7 @@ def test_dueling_trains_on_features_and_changes_the_run():
 
 
 def test_matching_potential_by_hand():
-    from train.shaping import assignments, coverage_potential, matching_potential
+    from train.algos.shaping import assignments, coverage_potential, matching_potential
 
     drones = jnp.array([[0.0, 0.0], [100.0, 0.0]])
     users = jnp.array([[100.0, 0.0], [0.0, 100.0]])
@@ -401,8 +401,8 @@ def test_matching_potential_by_hand():
 def test_matching_shapes_the_stored_reward_and_refuses_too_many_assignments():
     import types
 
-    from train import learner as L
-    from train.shaping import matching_potential
+    from train.algos import dqn as L
+    from train.algos.shaping import matching_potential
 
     cfg = preset("quick", shaping_weight=3.0, shaping_potential="matching")  # 2 drones, 2 users
     learner = L.make_learner(cfg)
@@ -434,7 +434,7 @@ def test_matching_shapes_the_stored_reward_and_refuses_too_many_assignments():
 @pytest.mark.parametrize("batch_size", [1, 10])
 def test_train_every_counts_the_steps_that_learn(every, batch_size):
     """``learn_count`` counts the steps ``learns_at`` names; ``first_step_of_count`` inverts it."""
-    from train.learner import first_step_of_count, learn_count, learns_at
+    from train.algos.dqn import first_step_of_count, learn_count, learns_at
 
     steps = np.arange(120)
     due = np.asarray([bool(learns_at(n, batch_size, every)) for n in steps])

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from tests.options import DENSE_ADAM
-from train import dqn, driver, io, metrics_log, rundir
+from train import dqn
+from train.run import driver, io, metrics_log, rundir
 
 TINY = ["--preset", "tiny", "--episode-length", "20", "--no-plot", "--no-progress", *DENSE_ADAM]
 RUN = [*TINY, "--episodes", "3", "--chunk-episodes", "1", "--no-reference"]

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from figures import parked
-from train import io
 from train.config import preset
+from train.run import io
 
 
 def test_parked_share_by_hand():

@@ -18,7 +18,7 @@ import pytest
 
 from tests import processes
 from train import dqn as cli
-from train import sharding, workers
+from train.run import sharding, workers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,7 +34,7 @@ TWO_DEVICES = textwrap.dedent(
     """
     import json, sys
     import jax, numpy as np
-    from train import driver, io, sharding
+    from train.run import driver, io, sharding
     from train.config import preset
 
     out = sys.argv[1]
@@ -112,7 +112,7 @@ def test_two_processes_and_the_default_placement_give_one_processs_numbers(tmp_p
         )
         assert done.returncode == 0, done.stderr[-3000:]
         # The directory the processes shared their compilations through
-        # (train.compile_share, tests/test_compile_share.py) is gone.
+        # (train.run.compile_share, tests/test_compile_share.py) is gone.
         assert not list(temp.glob("jaxuav-compile-*"))
     # The reference in this interpreter (its backend has started, so one process): the
     # same program as process 0's, which the suite's compilation cache then holds.

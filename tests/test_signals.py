@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from tests.options import DENSE_ADAM
-from train import dqn, metrics_log
+from train import dqn
+from train.run import metrics_log
 
 REPO = Path(__file__).resolve().parents[1]
 # Long enough that the signal always arrives before the end (it is sent after chunk 1).

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from train import study
-from train.learner import epsilon
+from train.algos.dqn import epsilon
 
 
 def _args(*extra):

@@ -9,8 +9,8 @@ import optax
 import pytest
 
 import jaxuav
-from train import learner as L
-from train import replay, team
+from train.algos import dqn as L
+from train.algos import replay, team
 from train.config import DQNConfig
 
 

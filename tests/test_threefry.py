@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import threefry
+from train.algos import threefry
 
 DRAWS = """
 import json, jax, jax.numpy as jnp
@@ -40,7 +40,7 @@ def test_unrolled_threefry_gives_the_default_bits_without_loops():
 
 
 def test_trainer_registers_it():
-    import train.learner  # noqa: F401
+    import train.algos.dqn  # noqa: F401
 
     assert threefry.UNROLLED
     key = jax.random.key(7)

@@ -18,12 +18,13 @@ import pytest
 import jaxuav
 from tests.options import DENSE_ADAM
 from train import dqn as cli
-from train import driver, replay
+from train.algos import replay
+from train.algos.dqn import epsilon, make_chunk, make_train, seed_keys
+from train.algos.network import OneHotDense
 from train.config import DQNConfig, preset
 from train.evaluate import evaluate
 from train.evaluate import main as evaluate_main
-from train.learner import epsilon, make_chunk, make_train, seed_keys
-from train.network import OneHotDense
+from train.run import driver
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -370,7 +371,7 @@ def test_greedy_policy_learns_the_tiny_config(tmp_path):
 
 
 def test_sparse_adam_updates_only_the_batch_rows():
-    from train.sparse_adam import sparse_adam
+    from train.optim.sparse_adam import sparse_adam
 
     params = {
         "params": {
@@ -398,7 +399,7 @@ def test_sparse_adam_updates_only_the_batch_rows():
 
 
 def test_q_from_input_rows_is_the_network():
-    from train.network import QNetwork, q_from_input_rows
+    from train.algos.network import QNetwork, q_from_input_rows
 
     net = QNetwork(num_actions=5, hidden_size=7, num_states=11)
     idx = jnp.array([0, 3, 10])
@@ -456,7 +457,7 @@ def test_target_network_syncs_on_schedule(unit, every):
 
 def test_step_counted_copies_between_segments_are_the_per_step_copies():
     """``play_steps`` copies the target between runs of P steps: the same as a check per step."""
-    from train import learner as L
+    from train.algos import dqn as L
 
     period = 7  # 30-step episodes: copies after steps 6, 13, 20, 27, then 34, 41, ...
     cfg = tiny(
@@ -493,7 +494,7 @@ def test_quick_preset_reaches_a_stated_fraction_of_the_exact_optimum(tmp_path):
     study; here seed 1 of 2). So the best seed reaches 85 % and every seed 40 %.
     """
     from jaxuav import optimum
-    from train.learner import make_env
+    from train.algos.dqn import make_env
 
     cfg = preset("quick")
     driver.run(cfg, tmp_path / "quick", num_seeds=2, progress=False)
@@ -515,7 +516,7 @@ def test_cli_flags_reach_the_config():
 
 
 def test_the_manifest_says_whether_the_tree_was_dirty(tmp_path, monkeypatch):
-    from train import io
+    from train.run import io
 
     subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
     (tmp_path / "a.txt").write_text("one")

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from tests.options import DENSE_ADAM
-from train import dqn, driver, evaluate, study, sweep
+from train import dqn, evaluate, study, sweep
+from train.run import driver
 
 TINY = ["--preset", "tiny", "--episode-length", "20", "--no-plot", "--no-progress", *DENSE_ADAM]
 TINY_RUN = [*TINY, "--episodes", "2", "--chunk-episodes", "1", "--no-reference"]
@@ -461,8 +462,8 @@ def test_sinr_refuses_a_negative_or_nan_concrete_power(bad):
 def test_every_accepted_schedule_gives_a_finite_epsilon(schedule, decay):
     import jax.numpy as jnp
 
+    from train.algos.dqn import epsilon
     from train.config import preset
-    from train.learner import epsilon
 
     config = preset("tiny", eps_decay=decay, eps_schedule=schedule)
     steps = jnp.array([0, 1, config.total_steps], jnp.int32)

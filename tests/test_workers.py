@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from train import workers
+from train.run import workers
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,7 +78,7 @@ def test_a_refused_run_stops_the_workers_it_started_and_writes_nothing(tmp_path_
 
 _LEAVING = """
 import sys, jax
-from train import workers
+from train.run import workers
 index = {"worker": 1, "process": 0}.get(sys.argv[1])
 if index is not None:  # process `index` of a two-process run
     jax.process_count, jax.process_index = (lambda: 2), (lambda: index)

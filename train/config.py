@@ -10,14 +10,14 @@ import numpy as np
 
 import jaxuav
 from jaxuav.config import INT32_MAX, INT32_RANGE, require, require_choice
-from train.shaping import MAX_ASSIGNMENTS, POTENTIALS, num_assignments
+from train.algos.shaping import MAX_ASSIGNMENTS, POTENTIALS, num_assignments
 
 EPS_SCHEDULES = ("exponential", "linear")
 TARGET_UPDATE_UNITS = ("episodes", "steps")
 OPTIMIZERS = ("adam", "adam_dense", "sparse_adam")
-LEARNERS = ("iql", "vdn")  # train.team
+LEARNERS = ("iql", "vdn")  # train.algos.team
 LOSSES = ("squared", "huber")
-SHAPING_POTENTIALS = POTENTIALS  # train.shaping
+SHAPING_POTENTIALS = POTENTIALS  # train.algos.shaping
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
@@ -70,7 +70,7 @@ class DQNConfig:
         1 is the paper's hard copy.
       learner: ``"iql"`` (independent learners, each drone on its own reward: the
         paper's) or ``"vdn"`` (value decomposition: ``Σ_i Q_i`` trained on the team
-        reward with one TD target per joint transition; :mod:`train.team`).
+        reward with one TD target per joint transition; :mod:`train.algos.team`).
       exploring_starts: train from random distinct drone start points on the
         lattice (the env's ``start="random"``) while ``train.evaluate``, the
         references and the saved config keep ``env.start``: the learner sees every
@@ -86,7 +86,7 @@ class DQNConfig:
         100 000 assignments).
       team_spirit: ``τ`` in [0, 1], independent learners only: each drone stores
         ``(1 - τ) r_i + τ r_team / |A|``, its own reward mixed with an equal share of the
-        team's (:mod:`train.team`). 0 (the default) is the drone's own reward; a value
+        team's (:mod:`train.algos.team`). 0 (the default) is the drone's own reward; a value
         between lets a selfish drone see what it costs the others, and an idle drone
         what it could add.
       dueling: a dueling Q-network (Wang et al. 2016): a state value and per-action

@@ -26,7 +26,7 @@ period (episodes after the first 10 % of the run), as a fraction of the relaxed 
 the mean of the first ``k`` episodes after each copy minus the last ``k`` before the next
 (``k = min(10, period // 2)``), and the share of periods where that difference is > 0.
 
-The rewards are those the agent stores (``train.team``: its own, a team-spirit mix or the
+The rewards are those the agent stores (``train.algos.team``: its own, a team-spirit mix or the
 team's for VDN), without shaping. ``python -m figures.diagnosis OUT.json`` draws it.
 """
 
@@ -42,11 +42,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxuav
-from train import io, metrics_log, team
-from train.errors import fail, file_errors_as_one_line
+from train.algos import team
+from train.algos.dqn import epsilon as dqn_epsilon
+from train.algos.dqn import epsilon_greedy, make_env, make_network
 from train.evaluate import EVALUATION_SEED, load_params
-from train.learner import epsilon as dqn_epsilon
-from train.learner import epsilon_greedy, make_env, make_network
+from train.run import io, metrics_log
+from train.run.errors import fail, file_errors_as_one_line
 
 #: Points of (Q, G) per agent and play kept in the JSON for the figure.
 SCATTER_POINTS = 400
@@ -76,7 +77,7 @@ def play(config, env, env_params, params, key, num_steps: int, eps) -> dict:
     """One seed's play from the reset, ``num_steps`` steps without the time-limit reset.
 
     Returns ``obs [T + 1, A, ...]``, ``q [T + 1, A, actions]``, ``action [T, A]``,
-    ``reward [T, A]`` (as stored, :mod:`train.team`) and ``team_reward [T]``.
+    ``reward [T, A]`` (as stored, :mod:`train.algos.team`) and ``team_reward [T]``.
     """
     network = make_network(config, env)
     q_of = jax.vmap(network.apply)

@@ -1,18 +1,18 @@
 """``python -m train.dqn``: train, resume, and report a run (the command line on top of
-:mod:`train.learner`, :mod:`train.driver` and :mod:`train.references`)."""
+:mod:`train.algos.dqn`, :mod:`train.run.driver` and :mod:`train.references`)."""
 
 from __future__ import annotations
 
 if __name__ == "__main__":  # before JAX starts any thread, so that every thread inherits it
-    from train import signals as _signals
+    from train.run import signals as _signals
 
     _signals.install(lambda done: "stopped before the run started: nothing was written")
     # The workers of the default placement start now, so that they import JAX while this
-    # process does (train.workers imports none); main checks the flags and stops them
+    # process does (train.run.workers imports none); main checks the flags and stops them
     # if the run is refused.
     import sys as _sys
 
-    from train import workers as _workers
+    from train.run import workers as _workers
 
     _EARLY_WORKERS = _workers.start(_sys.argv[1:], _workers.planned_seeds(_sys.argv[1:]))
     if _EARLY_WORKERS is not None:
@@ -29,10 +29,11 @@ import jax
 import numpy as np
 
 import jaxuav
-from train import compile_share, driver, flags, io, rundir, sharding, signals, workers
+from train import flags
 from train.config import PRESETS, DQNConfig, check_seeds, preset
-from train.errors import fail, file_errors_as_one_line
 from train.references import benchmarks
+from train.run import compile_share, driver, io, rundir, sharding, signals, workers
+from train.run.errors import fail, file_errors_as_one_line
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -204,7 +205,7 @@ def print_seeds(summary: dict, steps_per_episode: int) -> None:
 
 
 def _default_placement(args, argv, early):
-    """The workers of the default placement (``train.workers``); ``None``: one process.
+    """The workers of the default placement (``train.run.workers``); ``None``: one process.
 
     With no placement flags on a CPU, one single-threaded worker process per core: this
     process becomes process 0 of a ``jax.distributed`` run on 127.0.0.1, the others

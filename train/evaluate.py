@@ -23,11 +23,11 @@ import numpy as np
 import jaxuav
 from jaxuav import optimum
 from jaxuav.drops import sample_drops
-from train import driver, io
-from train.errors import fail, file_errors_as_one_line
-from train.learner import epsilon as dqn_epsilon
-from train.learner import epsilon_greedy, make_env, make_network
+from train.algos.dqn import epsilon as dqn_epsilon
+from train.algos.dqn import epsilon_greedy, make_env, make_network
 from train.references import EXACT_LIMIT
+from train.run import driver, io
+from train.run.errors import fail, file_errors_as_one_line
 
 #: Seed of the key every evaluation plays with (``train.evaluate``, ``train.sweep``).
 EVALUATION_SEED = 12345
@@ -88,7 +88,7 @@ def greedy_episode(run_dir: Path, seed: int = 0) -> tuple[dict, object, object]:
 def load_params(run_dir: Path):
     """``(config, manifest, params)`` of a run: its final parameters, else its checkpoint's.
 
-    :class:`train.io.RunFileError` names the file that is missing or damaged.
+    :class:`train.run.io.RunFileError` names the file that is missing or damaged.
     """
     run_dir = Path(run_dir)
     config, manifest = driver.load_run(run_dir)

@@ -25,7 +25,7 @@ def benchmarks(config, log=None) -> dict:
     best-response heuristic (the best known feasible value where it cannot); the figure
     draws them ``× steps_per_episode``.
     """
-    from train.learner import make_env
+    from train.algos.dqn import make_env
 
     _, env_params = make_env(config)
     return reference_values(

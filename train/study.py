@@ -54,12 +54,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from train import driver, io, rundir, signals
+from train.algos.dqn import make_env, make_train, seed_keys
 from train.config import DQNConfig, check_seeds, preset
-from train.errors import fail, file_errors_as_one_line
 from train.evaluate import EVALUATION_SEED, load_params, rollout
-from train.learner import make_env, make_train, seed_keys
 from train.references import reference_values
+from train.run import driver, io, rundir, signals
+from train.run.errors import fail, file_errors_as_one_line
 
 #: One option at a time on top of the paper's learner (``quick`` schedule); ``tuned``
 #: is the preset of that name.
@@ -75,7 +75,7 @@ VARIANTS: dict[str, dict | None] = {
     "own_users_reward": {"env": {"reward_mode": "per_agent"}},
     "features_own_users_reward": {"env": {"obs_mode": "features", "reward_mode": "per_agent"}},
     "tuned": None,
-    "tuned_vdn": {"learner": "vdn"},  # tuned with value decomposition (train.team)
+    "tuned_vdn": {"learner": "vdn"},  # tuned with value decomposition (train.algos.team)
     # tuned on the paper's one-hot state: the ablation's best on its drop (11), so
     # measured on the panel's other drops only.
     "tuned_index": {"env": {"obs_mode": "index"}},

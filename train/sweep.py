@@ -36,12 +36,12 @@ import jax
 import numpy as np
 
 import jaxuav
-from train import io, rundir, signals
+from train.algos.dqn import make_chunk, make_env, seed_keys
 from train.config import OPTIMIZERS, PRESETS, check_seeds, preset
-from train.errors import fail, file_errors_as_one_line
 from train.evaluate import EVALUATION_SEED, rollout
-from train.learner import make_chunk, make_env, seed_keys
 from train.references import reference_values
+from train.run import io, rundir, signals
+from train.run.errors import fail, file_errors_as_one_line
 
 #: Axes whose values go into EnvParams (vmapped) or into the EnvConfig shapes (looped).
 PARAM_AXES = ("antennas", "noise_w", "p_max_w")

@@ -23,8 +23,8 @@ import numpy as np
 
 from jaxuav import optimum
 from jaxuav.optimum.exact import team_reward_at
+from train.algos.dqn import make_env
 from train.config import preset
-from train.learner import make_env
 
 
 def best_per_position(params, cfg) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@ callback, and one object serves any number of environments under ``jax.vmap``.
   ``CTRolloutManager`` flattens, pads and concatenates observations as vectors, so
   that is what its IQL / VDN / QMIX baselines can consume. ``one_hot=False`` gives the
   int32 index with a ``Discrete(num_states)`` space instead, for learners that gather a
-  weight row (as :mod:`train.learner` does); it does not go through ``CTRolloutManager``.
+  weight row (as :mod:`train.algos.dqn` does); it does not go through ``CTRolloutManager``.
 * **Rewards** are the agents' entries of :func:`jaxuav.step`'s reward, so they follow
   ``cfg.reward_mode`` (the team sum for every agent, or each drone's own users).
 * **Dones.** Episodes never terminate; every agent and ``"__all__"`` are done on the

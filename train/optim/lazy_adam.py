@@ -65,7 +65,7 @@ import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
-from train.rows import sum_duplicate_rows
+from train.optim.rows import sum_duplicate_rows
 
 #: Relative size of the dropped tail of skipped-step terms, ``(β1/√β2)^J``.
 TAIL_TOLERANCE = 1e-10
@@ -487,7 +487,7 @@ def adam_step(param, grad, mu, nu, count, learning_rate, b1, b2, eps):
     """optax's Adam update ``(param, mu, nu)`` at step ``count`` (already incremented).
 
     The one copy of Adam's arithmetic in this project outside optax itself: the lazy
-    optimiser's batch rows and :mod:`train.sparse_adam` both use it.
+    optimiser's batch rows and :mod:`train.optim.sparse_adam` both use it.
     """
     mu = (1 - b1) * grad + b1 * mu
     nu = (1 - b2) * (grad * grad) + b2 * nu

@@ -6,7 +6,7 @@ A run directory holds:
   backend, device kind, git revision and whether the tree was dirty, and progress
   (episodes done).
 * ``metrics.<first>.npz`` per finished chunk while the run goes on, joined into
-  ``metrics.npz`` when it finishes (:mod:`train.metrics_log`): per-episode metrics, every
+  ``metrics.npz`` when it finishes (:mod:`train.run.metrics_log`): per-episode metrics, every
   array ``[num_seeds, episodes, ...]``: ``episode_reward [A]`` (each agent's cumulative
   reward), ``team_reward``, ``stream_reward [G, W]`` (Figure 1's breakdown per (user,
   pilot)), ``epsilon``, ``loss [A]`` (mean TD loss), ``final_uav_xy_m [A, 2]``.
@@ -36,7 +36,7 @@ import jaxlib
 import numpy as np
 import optax
 
-from train.lazy_adam import DrawnRows, drawn_from_moments
+from train.optim.lazy_adam import DrawnRows, drawn_from_moments
 
 
 def _umask() -> int:

@@ -18,7 +18,7 @@ argmax). Execution stays decentralised: each drone takes the argmax of its own `
 The gradient of ``L`` with respect to drone ``i``'s weights is that of its own TD loss
 ``(Q_i(o_i, a_i) - y_i)²`` with the other drones' terms held fixed:
 ``y_i = y - Σ_{j≠i} Q_j(o_j, a_j)``. So VDN is computed as every drone's ordinary step
-(any optimiser of :mod:`train.optimizers`, the lazy row path included) on a batch whose
+(any optimiser of :mod:`train.algos.td`, the lazy row path included) on a batch whose
 reward is replaced by the one that makes its own target ``y_i`` (:func:`shared_rewards`).
 Every drone samples the same slots, so the batch is one batch of joint transitions. The
 Huber loss of the joint TD error has the same per-drone identity.
@@ -33,7 +33,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from train import replay
+from train.algos import replay
 
 
 @dataclasses.dataclass(frozen=True)

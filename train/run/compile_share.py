@@ -1,6 +1,6 @@
 """One XLA compilation for the worker processes of a run on one host.
 
-The workers of the default placement (:mod:`train.workers`) run the same programs, each
+The workers of the default placement (:mod:`train.run.workers`) run the same programs, each
 on its one CPU device. Compiled in every process at once, each compilation has one core
 where alone it has them all, and took longer than one process's (docs/benchmarks.md,
 "Both cores"). Here one process compiles each program and writes it to JAX's
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import jax
 
-from train.workers import SHARE_DIR_ENV as ENV_DIR  # the marks' (and cache's) directory
+from train.run.workers import SHARE_DIR_ENV as ENV_DIR  # the marks' (and cache's) directory
 
 #: How long a process waits for another's program before it compiles the program itself.
 WAIT_S = 3600.0

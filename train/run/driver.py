@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train import compile_share, io, metrics_log, rundir, sharding, signals
+from train.algos.dqn import make_chunk, seed_keys
 from train.config import DQNConfig, chunk_size
-from train.learner import make_chunk, seed_keys
+from train.run import compile_share, io, metrics_log, rundir, sharding, signals
 
 
 class Progress:
@@ -73,9 +73,9 @@ def default_seeds_per_call() -> int | None:
 def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | None = "auto"):
     """``(init_seeds(keys) -> carry, chunk(carry, first) -> (carry, metrics))``, vmapped, jitted.
 
-    With a ``mesh`` (:func:`train.sharding.seed_mesh`) the seed axis of the carry and
+    With a ``mesh`` (:func:`train.run.sharding.seed_mesh`) the seed axis of the carry and
     the metrics is sharded over its devices and every device runs the same compiled
-    chunk on its own seeds (:func:`train.sharding.per_device`); the numbers do not change.
+    chunk on its own seeds (:func:`train.run.sharding.per_device`); the numbers do not change.
     ``seeds_per_call`` (``None``: all of a device's seeds; ``"auto"``:
     :func:`default_seeds_per_call`) is how many seeds one call of the compiled chunk
     computes; it is part of a run's numbers, so a run keeps it (the manifest's
@@ -143,7 +143,7 @@ def _local_call_arguments(init_from_key_data, key_data, mesh, seeds_per_call: in
     """The abstract arguments of the init call and of one chunk call on this process.
 
     ``(key_data, (carry, first))``: shapes, dtypes, weak types and shardings as
-    :func:`train.sharding.per_device` and :func:`_in_groups` hand them to the programs
+    :func:`train.run.sharding.per_device` and :func:`_in_groups` hand them to the programs
     on this process's first device, so that a program compiled from them is the one
     the call finds.
     """
@@ -166,7 +166,7 @@ def _in_groups(fn, size: int):
     """``fn`` on a seed batch, called on consecutive groups of ``size`` seeds.
 
     The calls are dispatched asynchronously, so devices given one group each run at the
-    same time (:func:`train.sharding.per_device`).
+    same time (:func:`train.run.sharding.per_device`).
     """
 
     def grouped(tree, *args):
@@ -386,7 +386,7 @@ def _placement(mesh) -> dict:
 
 
 def load_run(run_dir: Path) -> tuple[DQNConfig, dict]:
-    """A run's config and manifest; :class:`train.io.RunFileError` if it is not a run."""
+    """A run's config and manifest; :class:`train.run.io.RunFileError` if it is not a run."""
     manifest = io.load_manifest(run_dir)
     path = Path(run_dir) / "manifest.json"
     try:

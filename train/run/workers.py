@@ -25,7 +25,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-#: ``train.compile_share.ENV_DIR`` (this module imports no JAX).
+#: ``train.run.compile_share.ENV_DIR`` (this module imports no JAX).
 SHARE_DIR_ENV = "JAXUAV_COMPILE_SHARE_DIR"
 
 
@@ -47,7 +47,7 @@ class Placement:
     """The workers of a run: ``processes[k - 1]`` is process ``k`` of ``count``.
 
     ``logs`` hold each worker's stderr, shown only if it fails. ``share_dir`` is the
-    directory the processes share their compilations through (:mod:`train.compile_share`);
+    directory the processes share their compilations through (:mod:`train.run.compile_share`);
     the placement made it and removes it.
     """
 

@@ -93,7 +93,7 @@ def moved_to(state: ReplayState, position) -> ReplayState:
 
     The valid slots keep their order and end just before ``position``; what
     :func:`sample` reads before a full memory is unchanged. For a carry that continues
-    at another step number than the one it stopped at (``train.learner.continue_at``):
+    at another step number than the one it stopped at (``train.algos.dqn.continue_at``):
     the trainer writes at its step number modulo the capacity.
     """
     shift = (jnp.asarray(position, jnp.int32) - state.position) % state.data.reward.shape[1]

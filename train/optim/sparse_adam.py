@@ -22,8 +22,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from train.lazy_adam import adam_step, gated
-from train.rows import sum_duplicate_rows
+from train.optim.lazy_adam import adam_step, gated
+from train.optim.rows import sum_duplicate_rows
 
 
 class SparseAdamState(NamedTuple):

@@ -2,7 +2,7 @@
 
 ``make_train(config) -> train(key)`` compiles a whole run into one program;
 ``jax.jit(jax.vmap(train))`` runs seeds in parallel. The chunked driver in
-:mod:`train.driver` reuses the same episode function (``make_chunk``) so that a
+:mod:`train.run.driver` reuses the same episode function (``make_chunk``) so that a
 run checkpointed every chunk is bit-identical to a single scan.
 
 The learner is generic: any environment object with ``reset(key, params)``,
@@ -18,7 +18,7 @@ minibatch of 10 once the memory holds a batch. The TD target is
 final observation, so time-limit truncation bootstraps (docs/model.md §5).
 
 The optimiser is the paper's Adam: on the one-hot layer it is computed lazily and
-exactly (:mod:`train.lazy_adam`), and every place that hands the parameters out
+exactly (:mod:`train.optim.lazy_adam`), and every place that hands the parameters out
 (target sync, the end of each chunk) first brings every row up to date.
 
 ``python -m train.dqn`` (:mod:`train.dqn`) is the command-line entry point on top of it.
@@ -37,12 +37,12 @@ import numpy as np
 from flax import struct
 
 import jaxuav
-from train import optimizers, replay, shaping, team, threefry
+from train.algos import replay, shaping, td, team, threefry
+from train.algos.network import QNetwork
+from train.algos.td import td_loss_of_q, td_target  # noqa: F401  (public here too)
 from train.config import DQNConfig, chunk_size
-from train.network import QNetwork
-from train.optimizers import td_loss_of_q, td_target  # noqa: F401  (public here too)
 
-# Same bits, fewer ops per draw inside the step (train/threefry.py).
+# Same bits, fewer ops per draw inside the step (train/algos/threefry.py).
 threefry.unroll_on_cpu()
 
 # Per-episode sums of these info entries are recorded when the environment provides them.
@@ -106,8 +106,8 @@ def make_network(config: DQNConfig, env) -> QNetwork:
 
 
 def make_optimizer(config: DQNConfig, env=None):
-    """The optimiser a config names, unwrapped (see :func:`train.optimizers.make_optimizer`)."""
-    return optimizers.make_optimizer(config, _one_hot(env))
+    """The optimiser a config names, unwrapped (see :func:`train.algos.td.make_optimizer`)."""
+    return td.make_optimizer(config, _one_hot(env))
 
 
 def _one_hot(env) -> bool:
@@ -152,8 +152,8 @@ def step_count(config: DQNConfig, step_number):
 class Learner:
     """What a step needs besides the carry: the config, the env, the network, the optimiser.
 
-    ``optimizer`` has the interface of :mod:`train.optimizers` and ``team`` that of
-    :mod:`train.team`; the functions below never ask which one they hold.
+    ``optimizer`` has the interface of :mod:`train.algos.td` and ``team`` that of
+    :mod:`train.algos.team`; the functions below never ask which one they hold.
     """
 
     config: DQNConfig
@@ -172,7 +172,7 @@ def make_learner(config: DQNConfig, env=None, env_params=None, network=None) -> 
     if env is None:
         env, env_params = make_env(config, training=True)
     network = network or make_network(config, env)
-    optimizer = optimizers.for_trainer(config, network, _one_hot(env))
+    optimizer = td.for_trainer(config, network, _one_hot(env))
     return Learner(config, env, env_params, network, optimizer, team.make_team(config))
 
 
@@ -231,7 +231,7 @@ def transition(learner: Learner, carry: Carry, action, reward, terminated, trunc
 
 
 def shaped(learner: Learner, carry: Carry, info: dict) -> jax.Array:
-    """This step's shaping term ``γ Φ(s') − Φ(s)`` (:mod:`train.shaping`), float32 ``[]``."""
+    """This step's shaping term ``γ Φ(s') − Φ(s)`` (:mod:`train.algos.shaping`), float32 ``[]``."""
     cfg = learner.env.cfg
     term = shaping.shaping_term(
         jaxuav.env.uav_xy_m(carry.env_state, cfg),
@@ -573,10 +573,10 @@ def steady_chunk(config: DQNConfig, first_episode) -> bool:
     """Whether a chunk from ``first_episode`` on may be compiled with ``steady=True``.
 
     True only for the lazy optimiser once its Adam step count has passed the
-    bias-corrected phases (:meth:`train.lazy_adam.LazyAdam.is_steady`); works on
+    bias-corrected phases (:meth:`train.optim.lazy_adam.LazyAdam.is_steady`); works on
     Python ints and on traced values.
     """
-    optimizer = optimizers.for_trainer(config, None, one_hot=config.env.obs_mode == "index")
+    optimizer = td.for_trainer(config, None, one_hot=config.env.obs_mode == "index")
     count = step_count(config, jnp.asarray(first_episode) * config.steps_per_episode)
     return optimizer.is_steady(count)
 
@@ -590,7 +590,7 @@ def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Ar
     init, run = make_chunk(config, env, env_params)
     chunk = chunk_size(config)
     chunk_firsts = np.arange(0, config.num_episodes, chunk)
-    # One program for every chunk, as the driver compiles it (train.driver.compiled_chunk).
+    # One program for every chunk, as the driver compiles it (train.run.driver.compiled_chunk).
     play = functools.partial(run, num_episodes=chunk, episodes=(0, config.num_episodes))
 
     def train(key: jax.Array):
@@ -611,7 +611,7 @@ def with_adam_count(carry: Carry, count: int) -> Carry:
     To play on at a later episode use :func:`continue_at`, which also turns the replay
     ring to that episode's write slot; this alone is for a learning step at ``count``.
     """
-    return carry.replace(opt_state=optimizers.with_adam_count(carry.opt_state, count))
+    return carry.replace(opt_state=td.with_adam_count(carry.opt_state, count))
 
 
 def continue_at(config: DQNConfig, carry: Carry, episode: int) -> Carry:

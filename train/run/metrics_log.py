@@ -3,7 +3,7 @@
 Every finished chunk writes its own ``metrics.<first>.npz`` (``first``: the chunk's first
 episode, nine digits), atomically, so the cost of a chunk does not grow with the run. A
 finished run joins them into ``metrics.npz`` once and removes them. Every array is
-``[num_seeds, episodes, ...]``; the fields are listed in :mod:`train.io`.
+``[num_seeds, episodes, ...]``; the fields are listed in :mod:`train.run.io`.
 
 Readers join ``metrics.npz`` (when there is one: a finished run, one that was extended
 afterwards, or a run written before chunk files existed, which rewrote it whole after
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from train import io
+from train.run import io
 
 JOINED = "metrics.npz"
 CHUNK_NAME = re.compile(r"metrics\.(\d{9})\.npz")
@@ -87,7 +87,7 @@ def load(
 
     Episodes no file holds (a file moved away) read as NaN, and ``on_gap(first, last)``
     hears of each such span. ``None`` if the directory holds no metrics at all;
-    :class:`train.io.RunFileError` naming the file and its episodes if one is damaged.
+    :class:`train.run.io.RunFileError` naming the file and its episodes if one is damaged.
     """
     parts, end = [], 0
     for first, path in _pieces(run_dir):
@@ -112,7 +112,7 @@ def load(
 
 
 def read(run_dir: Path) -> dict[str, np.ndarray]:
-    """All the metrics the run's files hold; :class:`train.io.RunFileError` if none."""
+    """All the metrics the run's files hold; :class:`train.run.io.RunFileError` if none."""
     metrics = load(run_dir)
     if metrics is None:
         raise io.RunFileError(

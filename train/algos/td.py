@@ -1,6 +1,6 @@
 """The trainer's view of an optimiser: one small interface over dense, sparse and lazy Adam.
 
-The learner (:mod:`train.learner`) holds one of these and never asks which. Each works on
+The learner (:mod:`train.algos.dqn`) holds one of these and never asks which. Each works on
 **one agent** (the learner vmaps it) and has:
 
 * ``phases``: the static phases code can be compiled for (``(None,)`` but for the lazy
@@ -30,10 +30,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from train import replay
-from train.lazy_adam import PHASES, LazyAdam, LazyAdamState, gated
-from train.network import q_from_input_rows
-from train.sparse_adam import SparseAdam
+from train.algos import replay
+from train.algos.network import q_from_input_rows
+from train.optim.lazy_adam import PHASES, LazyAdam, LazyAdamState, gated
+from train.optim.sparse_adam import SparseAdam
 
 
 def td_target(batch: replay.Transition, q_next_target, discount, q_next_online=None):
@@ -41,7 +41,7 @@ def td_target(batch: replay.Transition, q_next_target, discount, q_next_online=N
 
     ``V(s') = max_a' Q_target(s', a')``, or with ``q_next_online`` (Double DQN)
     ``Q_target(s', argmax_a' Q_online(s', a'))``. ``discount`` is γ, or ``[B]`` of
-    ``γ^m`` for n-step returns (:func:`train.replay.sample_n_step`).
+    ``γ^m`` for n-step returns (:func:`train.algos.replay.sample_n_step`).
     """
     if q_next_online is None:
         next_value = jnp.max(q_next_target, axis=1)
@@ -193,7 +193,7 @@ class SparseRows(_SinglePhase):
 
 @dataclasses.dataclass(frozen=True)
 class LazyRows:
-    """The paper's Adam, exact and lazy on the one-hot layer (:mod:`train.lazy_adam`)."""
+    """The paper's Adam, exact and lazy on the one-hot layer (:mod:`train.optim.lazy_adam`)."""
 
     opt: LazyAdam
     loss: TDLoss
@@ -247,9 +247,9 @@ class LazyRows:
 
         The trainer stores one transition per step and learns every ``train_every``
         steps from the one whose transition fills the memory to a batch
-        (``train.learner.learn_count``), so a minibatch at count ``c`` draws from at most
+        (``train.algos.dqn.learn_count``), so a minibatch at count ``c`` draws from at most
         ``c · train_every + batch_size`` transitions ever stored. Unbatched, as ``count``
-        is. A carry moved to a later count (``train.learner.continue_at``) only loosens it.
+        is. A carry moved to a later count (``train.algos.dqn.continue_at``) only loosens it.
         """
         return count * train_every + batch_size
 
@@ -258,9 +258,9 @@ class LazyRows:
 
 
 def make_optimizer(config, one_hot: bool):
-    """The optimiser a config names (``optax`` or :mod:`train.lazy_adam`'s own), unwrapped.
+    """The optimiser a config names (``optax`` or :mod:`train.optim.lazy_adam`'s own), unwrapped.
 
-    ``"adam"`` is the paper's Adam: lazy and exact (:class:`train.lazy_adam.LazyAdam`)
+    ``"adam"`` is the paper's Adam: lazy and exact (:class:`train.optim.lazy_adam.LazyAdam`)
     on a one-hot input layer, ``optax.adam`` on a feature input (every weight has a
     gradient there). ``"adam_dense"`` is ``optax.adam`` everywhere, the reference.
     """
@@ -286,7 +286,7 @@ def with_adam_count(opt_state, count: int):
     """An optimiser state (any of this module's) with every Adam step count set to ``count``.
 
     Moments and weights are kept; for benchmarks and tests of a later phase (see
-    :func:`train.learner.with_adam_count`).
+    :func:`train.algos.dqn.with_adam_count`).
     """
     is_adam = lambda s: isinstance(s, optax.ScaleByAdamState)  # noqa: E731
 

@@ -26,7 +26,7 @@ import re
 import secrets
 from pathlib import Path
 
-from train import signals
+from train.run import signals
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +60,7 @@ RUN = OutputKind(
         "benchmarks.json",
         "figure1.png",
     ),
-    # train.metrics_log.CHUNK_NAME, and figures.episode's animation and its last frame
+    # train.run.metrics_log.CHUNK_NAME, and figures.episode's animation and its last frame
     numbered=r"metrics\.\d{9}\.npz|episode-seed\d+\.(gif|png)",
 )
 SWEEP = OutputKind(
