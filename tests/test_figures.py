@@ -56,3 +56,10 @@ def test_headline_reads_the_average_and_the_first_episodes(tmp_path):
     first = int(np.argmax(averages >= 0.9)) + 5
     assert out["first_episode_at_90_percent_of_relaxed"] == [first]
     assert out["final_fraction_of_relaxed"][0] == pytest.approx(averages[-1])
+
+
+def test_a_figure_that_cannot_be_drawn_is_skipped_with_its_reason(tmp_path):
+    from train.run.plots import draw_figure
+
+    out = draw_figure(tmp_path / "missing-run")
+    assert out.startswith("skipped: ") and "missing-run" in out, out

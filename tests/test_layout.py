@@ -86,3 +86,24 @@ def test_functions_are_short_enough_to_read_at_once():
                     if lines > 80 and not reason:
                         long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} {lines}")
     assert not long, long
+
+
+def test_the_trainer_imports_nothing_of_figures():
+    """train/ draws its end-of-run figures through ``python -m figures.draw`` (a child)."""
+    graph = project_imports()
+    offenders = {
+        m: t
+        for m, t in graph.items()
+        if m.startswith("train") and any(x.startswith("figures") for x in t)
+    }
+    assert not offenders, offenders
+
+
+def test_the_algorithms_import_no_run_machinery():
+    """train.algos and train.optim know nothing of placement, processes or checkpoints."""
+    graph = project_imports()
+    for module, targets in graph.items():
+        if module.startswith(("train.algos", "train.optim")):
+            assert not any(t.startswith("train.run") for t in targets), (module, targets)
+        if module.startswith("train.optim"):
+            assert not any(t.startswith("train.algos") for t in targets), (module, targets)

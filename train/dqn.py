@@ -32,7 +32,7 @@ import jaxuav
 from train import flags
 from train.config import PRESETS, DQNConfig, check_seeds, preset
 from train.references import benchmarks
-from train.run import compile_share, driver, io, rundir, sharding, signals, workers
+from train.run import compile_share, driver, io, plots, rundir, sharding, signals, workers
 from train.run.errors import fail, file_errors_as_one_line
 
 
@@ -398,13 +398,7 @@ def _main(args, given: set[str], t0) -> dict:
         summary.update(greedy_settled(run_dir))
     summary["wall_s"] = time.perf_counter() - t0
     if not args.no_plot:
-        try:
-            from figures.figure1 import benchmark_lines, plot_run
-
-            lines = benchmark_lines(run_dir, config.steps_per_episode)
-            summary["figure"] = str(plot_run(run_dir, lines=lines))
-        except ImportError as err:  # matplotlib is the [figures] extra
-            summary["figure"] = f"skipped: {err}"
+        summary["figure"] = plots.draw_figure(Path(run_dir))
     print_seeds(summary, config.steps_per_episode)
     print(json.dumps(summary, default=lambda x: np.asarray(x).tolist()))
     return summary

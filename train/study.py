@@ -58,7 +58,7 @@ from train.algos.dqn import make_env, make_train, seed_keys
 from train.config import DQNConfig, check_seeds, preset
 from train.evaluate import EVALUATION_SEED, load_params, rollout
 from train.references import reference_values
-from train.run import driver, io, rundir, signals
+from train.run import driver, io, plots, rundir, signals
 from train.run.errors import fail, file_errors_as_one_line
 
 #: One option at a time on top of the paper's learner (``quick`` schedule); ``tuned``
@@ -474,12 +474,7 @@ def run_study(args) -> dict:
     write_csv(out_dir / "study.csv", rows)
     io.atomic_write_json(out_dir / "study.json", study)
     if not args.no_plot:
-        try:
-            from figures.study import plot_study
-
-            study["figure"] = str(plot_study(out_dir / "study.json"))
-        except ImportError as err:  # matplotlib is the [figures] extra
-            study["figure"] = f"skipped: {err}"
+        study["figure"] = plots.draw_figure(out_dir / "study.json")
     return study
 
 

@@ -40,7 +40,7 @@ from train.algos.dqn import make_chunk, make_env, seed_keys
 from train.config import OPTIMIZERS, PRESETS, check_seeds, preset
 from train.evaluate import EVALUATION_SEED, rollout
 from train.references import reference_values
-from train.run import io, rundir, signals
+from train.run import io, plots, rundir, signals
 from train.run.errors import fail, file_errors_as_one_line
 
 #: Axes whose values go into EnvParams (vmapped) or into the EnvConfig shapes (looped).
@@ -197,12 +197,7 @@ def run_sweep(args) -> list[dict]:
     summary = {"rows": rows, "train_s": train_s, "total_s": time.perf_counter() - t0}
     io.atomic_write_json(out_dir / "results.json", summary)
     if not args.no_plot:
-        try:
-            from figures.sweep import plot_sweep
-
-            summary["figure"] = str(plot_sweep(out_dir / "sweep.csv"))
-        except ImportError as err:  # matplotlib is the [figures] extra
-            summary["figure"] = f"skipped: {err}"
+        summary["figure"] = plots.draw_figure(out_dir / "sweep.csv")
     return rows
 
 
