@@ -19,6 +19,7 @@ from jaxuav.config import (
     power_levels_w,
     stack_params,
     validate_params,
+    validate_physics,
 )
 from jaxuav.env import (
     EnvState,
@@ -67,6 +68,7 @@ __all__ = [
     "step",
     "stream_reward",
     "validate_params",
+    "validate_physics",
 ]
 
 

@@ -343,7 +343,28 @@ def validate_params(params: EnvParams, cfg: EnvConfig) -> None:
         starts.tolist(),
         f"lattice points (multiples of lattice_spacing_m={cfg.lattice_spacing_m})",
     )
-    values = {k: np.asarray(getattr(params, k), np.float64) for k in SCALAR_FIELDS}
+    _check_scalars({k: getattr(params, k) for k in SCALAR_FIELDS}, cfg)
+
+
+def validate_physics(cfg: EnvConfig, **physical) -> None:
+    """Check scalar :class:`EnvParams` overrides (``num_antennas=64``, ...) against ``cfg``.
+
+    The checks of :func:`validate_params` on the scalar fields, with every field not given
+    at its default; a trainer's config calls it before anything is built or written.
+
+    Raises:
+      ValueError: naming an unknown field, or the field, its value and the allowed range.
+    """
+    unknown = set(physical) - set(SCALAR_FIELDS)
+    if unknown:
+        raise ValueError(f"unknown EnvParams fields {sorted(unknown)}; known: {SCALAR_FIELDS}")
+    defaults = {f.name: f.default for f in dataclasses.fields(EnvParams) if f.name in SCALAR_FIELDS}
+    _check_scalars({**defaults, **physical}, cfg)
+
+
+def _check_scalars(scalars: dict, cfg: EnvConfig) -> None:
+    """The scalar fields' ranges (each a number or an array of a sweep's values)."""
+    values = {k: np.asarray(v, np.float64) for k, v in scalars.items()}
     for name, v in values.items():
         require(bool(np.all(np.isfinite(v))), name, v.tolist(), "finite numbers")
     positive = ("height_m", "noise_w", "path_loss_exponent", "gain_constant")
@@ -365,10 +386,10 @@ def validate_params(params: EnvParams, cfg: EnvConfig) -> None:
     )
     m = values["num_antennas"]
     require(
-        bool(np.all((m == np.round(m)) & (m > cfg.num_pilots))),
+        bool(np.all((m == np.round(m)) & (m > cfg.num_pilots) & (m <= INT32_MAX))),
         "num_antennas",
         m.tolist(),
-        f"an integer > num_pilots={cfg.num_pilots} (ZF needs M > K_a)",
+        f"an integer in (num_pilots={cfg.num_pilots}, {INT32_MAX}] (ZF needs M > K_a)",
     )
     p_min, p_max = values["p_min_w"], values["p_max_w"]
     require(bool(np.all(p_min > 0)), "p_min_w", p_min.tolist(), "> 0")

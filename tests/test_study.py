@@ -25,7 +25,7 @@ def test_plan_covers_every_variant_configuration_and_memory():
     assert not paper.double_dqn and paper.n_step == 1 and paper.target_tau == 1.0
     assert by_name[("variants", "paper_2x2x2", "n_step_3")].n_step == 3
     assert by_name[("harder", "users_2_uav_1", "tuned")].env.num_uavs == 1
-    assert by_name[("harder", "antennas_50", "paper_learner")].num_antennas == 50.0
+    assert by_name[("harder", "antennas_50", "paper_learner")].physical == {"num_antennas": 50.0}
     for buffer_size in study.COLLAPSE_BUFFERS:
         cfg = by_name[("collapse", "paper_schedule_compressed", f"buffer_{buffer_size}")]
         assert cfg.buffer_size == buffer_size

@@ -174,12 +174,30 @@ def test_epsilon_schedule_matches_model_values():
         ({"eps_start": 2.0}, "eps_start"),
         ({"optimizer": "sgd"}, "optimizer"),
         ({"target_update_unit": "hours"}, "target_update_unit"),
-        ({"num_antennas": 2.0}, "num_antennas"),
+        ({"physics": {"num_antennas": 2.0}}, "num_antennas"),
+        ({"physics": {"num_antennas": 1e10}}, "num_antennas"),
+        ({"physics": {"noise_w": -1.0}}, "noise_w"),
+        ({"physics": {"noise": 1.0}}, "noise"),
+        ({"physics": {"noise_w": "x"}}, "noise_w"),
+        ({"physics": 3}, "physics"),
     ],
 )
 def test_bad_dqn_config_names_field(kwargs, field):
     with pytest.raises(ValueError, match=field):
         DQNConfig(**kwargs)
+
+
+def test_physics_is_canonical_and_old_manifests_load():
+    """Equal physics compare equal; a manifest's top-level num_antennas becomes physics."""
+    assert DQNConfig(physics={"num_antennas": 100}) == DQNConfig()
+    cfg = DQNConfig(physics={"noise_w": 1e-9, "num_antennas": 64})
+    assert cfg.physics == (("noise_w", 1e-9), ("num_antennas", 64.0))
+    assert DQNConfig.from_dict(cfg.to_dict()) == cfg
+    old = DQNConfig().to_dict()
+    del old["physics"]
+    old["num_antennas"] = 50.0
+    assert DQNConfig.from_dict(old).physical == {"num_antennas": 50.0}
+    assert preset("tiny", physics={"noise_w": 1e-9}).physical == {"noise_w": 1e-9}
 
 
 @pytest.fixture(scope="module")

@@ -157,6 +157,8 @@ def test_out_read_only_is_refused(tmp_path, capsys):
         (["--episode-length", "3000000000"], "episode_length=3000000000"),
         (["--antennas", "inf"], "num_antennas=inf"),
         (["--antennas", "nan"], "num_antennas=nan"),
+        (["--noise-w", "-1"], "noise_w=-1.0"),
+        (["--p-max-w", "0.001"], "p_max_w=0.001"),
         (["--lattice-spacing", "0.01"], "lattice_spacing_m=0.01"),
         (["--eps-decay", "inf"], "eps_decay=inf"),
         (["--devices", "foo"], "--devices foo"),
@@ -170,6 +172,15 @@ def test_bad_input_is_refused_before_the_directory_exists(flags, culprit, tmp_pa
         argv += ["--episodes", "2", "--chunk-episodes", "1"]
     refused(dqn.main, argv, capsys, culprit, root=tmp_path)
     assert not (tmp_path / "r").exists()
+
+
+def test_every_physical_constant_is_a_flag():
+    """``--noise-w`` and the other EnvParams scalars set ``DQNConfig.physics``."""
+    args = dqn.build_parser().parse_args(
+        ["--preset", "tiny", "--noise-w", "1e-9", "--antennas", "64", "--height-m", "50"]
+    )
+    config = dqn.config_from_args(args)
+    assert config.physical == {"height_m": 50.0, "noise_w": 1e-9, "num_antennas": 64.0}
 
 
 def test_sweep_and_study_keep_the_same_rules(thesis, capsys):

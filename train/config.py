@@ -27,7 +27,11 @@ class DQNConfig:
 
     Attributes:
       env: the static environment configuration (2 drones, 2 users, 2 pilots, n = 3).
-      num_antennas: M for every drone (100, A27).
+      physics: overrides of :class:`jaxuav.EnvParams` scalar fields, as sorted ``(name,
+        value)`` pairs (a dict is accepted): ``{"num_antennas": 64}``, ``{"noise_w": 1e-9}``.
+        Empty (the default) is docs/model.md §3.1 (M = 100, A27). Checked by
+        :func:`jaxuav.validate_physics`; values equal to the default are dropped, so that
+        equal physics compare equal.
       users_seed: seed of the user drop on the lattice (users are fixed for a run).
       num_episodes: episodes per seed (50 000).
       hidden_size: units of the single ReLU hidden layer (500).
@@ -97,7 +101,7 @@ class DQNConfig:
     """
 
     env: jaxuav.EnvConfig = jaxuav.EnvConfig()
-    num_antennas: float = 100.0
+    physics: tuple = ()
     users_seed: int = 0
     num_episodes: int = 50_000
     hidden_size: int = 500
@@ -129,6 +133,7 @@ class DQNConfig:
     def __post_init__(self):
         if isinstance(self.env, dict):
             object.__setattr__(self, "env", jaxuav.EnvConfig(**self.env))
+        object.__setattr__(self, "physics", _physics_pairs(self.physics))
         for check in (_check_sizes, _check_schedule, _check_options):
             check(self)
 
@@ -143,11 +148,44 @@ class DQNConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    @property
+    def physical(self) -> dict[str, float]:
+        """:attr:`physics` as keyword arguments of :func:`jaxuav.make_params`."""
+        return dict(self.physics)
+
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DQNConfig:
         d = dict(d)
         d["env"] = jaxuav.EnvConfig(**d["env"])
+        if "num_antennas" in d:  # a manifest written before physics held M
+            d["physics"] = {**dict(d.get("physics", ())), "num_antennas": d.pop("num_antennas")}
         return cls(**d)
+
+
+ENV_PARAM_DEFAULTS = {
+    f.name: f.default
+    for f in dataclasses.fields(jaxuav.EnvParams)
+    if f.name in jaxuav.config.SCALAR_FIELDS
+}
+
+
+def _physics_pairs(physics) -> tuple:
+    """``physics`` as sorted ``(name, float)`` pairs without the defaults' values."""
+    items = physics.items() if isinstance(physics, dict) else physics
+    try:
+        pairs = {str(name): value for name, value in items}
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"physics={physics!r} is out of range: allowed (name, value) pairs or a dict of "
+            f"jaxuav.EnvParams fields {jaxuav.config.SCALAR_FIELDS}"
+        ) from None
+    for name, value in pairs.items():
+        require(
+            isinstance(value, int | float) and not isinstance(value, bool), name, value, "a number"
+        )
+    return tuple(
+        sorted((k, float(v)) for k, v in pairs.items() if ENV_PARAM_DEFAULTS.get(k) != float(v))
+    )
 
 
 def _check_sizes(cfg: DQNConfig) -> None:
@@ -290,14 +328,7 @@ def _check_options(cfg: DQNConfig) -> None:
         cfg.users_seed,
         "an integer in [0, 2**32 - 1]",
     )
-    require(
-        math.isfinite(cfg.num_antennas)
-        and cfg.num_antennas == int(cfg.num_antennas)
-        and cfg.env.num_pilots < cfg.num_antennas <= INT32_MAX,
-        "num_antennas",
-        cfg.num_antennas,
-        f"an integer in ({cfg.env.num_pilots} = num_pilots, {INT32_MAX}]",
-    )
+    jaxuav.validate_physics(cfg.env, **cfg.physical)
 
 
 def chunk_size(config: DQNConfig) -> int:
@@ -417,11 +448,17 @@ PRESETS = {
 
 
 def preset(name: str, **overrides) -> DQNConfig:
-    """A named configuration with field overrides (``env`` overrides go in ``env_overrides``)."""
+    """A named configuration with field overrides.
+
+    ``env`` fields go in ``env_overrides``; ``physics`` replaces the preset's physical
+    constants field by field.
+    """
     if name not in PRESETS:
         raise ValueError(f"preset={name!r} is not known: allowed {sorted(PRESETS)}")
     cfg = PRESETS[name]()
     env_overrides = overrides.pop("env_overrides", {}) or {}
     if env_overrides:
         overrides["env"] = dataclasses.replace(cfg.env, **env_overrides)
+    if "physics" in overrides:  # the preset's physics, with these fields replaced
+        overrides["physics"] = {**cfg.physical, **dict(_physics_pairs(overrides["physics"]))}
     return dataclasses.replace(cfg, **overrides)

@@ -3,6 +3,9 @@
 Each field of :class:`jaxuav.EnvConfig` and :class:`train.config.DQNConfig` becomes
 ``--field-name`` (dest: the field's name), with the field's type, its choices where the
 config validates against a tuple, and the first sentence of its docstring entry as help.
+Each scalar field of :class:`jaxuav.EnvParams` (the physical constants) becomes one too
+(``--noise-w``, ``--num-antennas``; dest ``physics_<field>``): they set
+``DQNConfig.physics``.
 Booleans get ``--field`` / ``--no-field``. A few fields keep the short flags the paper's
 readers know as aliases (``--uavs``, ``--antennas``, ``--episodes``, …). Flags left out
 stay ``None``: the preset's value holds.
@@ -68,8 +71,14 @@ def field_docs(cls) -> dict[str, str]:
 
 
 def config_fields(cls) -> list[dataclasses.Field]:
-    """The fields of ``cls`` that a flag sets (the nested ``env`` is set field by field)."""
-    return [f for f in dataclasses.fields(cls) if f.name != "env"]
+    """The fields of ``cls`` that a flag sets (``env`` and ``physics`` are set field by field)."""
+    if cls is jaxuav.EnvParams:
+        return [f for f in dataclasses.fields(cls) if f.name in env_config.SCALAR_FIELDS]
+    return [f for f in dataclasses.fields(cls) if f.name not in ("env", "physics")]
+
+
+#: dest of a physical constant's flag: EnvConfig and DQNConfig keep their names free.
+PHYSICS_DEST = "physics_{}"
 
 
 #: Fields whose ``--field-name`` another flag already holds (``--users`` is ``num_users``).
@@ -81,31 +90,39 @@ def flag_name(field: str) -> str:
     return RENAMED.get(field, "--" + field.replace("_", "-"))
 
 
-def _add(group, field: dataclasses.Field, docs: dict[str, str]) -> None:
+def _add(group, field: dataclasses.Field, docs: dict[str, str], dest: str = "{}") -> None:
     names = [flag_name(field.name)]
     if field.name in ALIASES:
         names.append(ALIASES[field.name])
-    kwargs = {"dest": field.name, "default": None, "help": docs.get(field.name)}
+    kwargs = {"dest": dest.format(field.name), "default": None, "help": docs.get(field.name)}
     if field.type == "bool":
         group.add_argument(*names, action=argparse.BooleanOptionalAction, **kwargs)
         return
-    kwargs["type"] = TYPES[field.type]
+    if dest == PHYSICS_DEST:  # EnvParams fields are typed as arrays or floats
+        kwargs.update(type=float, metavar=field.name.upper())
+    else:
+        kwargs["type"] = TYPES[field.type]
     if field.name in CHOICES:
         kwargs["choices"] = list(CHOICES[field.name])
     group.add_argument(*names, **kwargs)
 
 
 def add_config_flags(parser: argparse.ArgumentParser) -> None:
-    """One flag per config field, in two groups: the environment and the learner."""
-    for cls, title in ((jaxuav.EnvConfig, "environment"), (dqn_config.DQNConfig, "learner")):
+    """One flag per config field, in three groups: the environment, physics, the learner."""
+    groups = (
+        (jaxuav.EnvConfig, "environment", "{}"),
+        (jaxuav.EnvParams, "physics", PHYSICS_DEST),
+        (dqn_config.DQNConfig, "learner", "{}"),
+    )
+    for cls, title, dest in groups:
         group = parser.add_argument_group(f"{title} ({cls.__name__} fields; default: the preset)")
         docs = field_docs(cls)
         for field in config_fields(cls):
-            _add(group, field, docs)
+            _add(group, field, docs, dest)
 
 
 def overrides(args) -> tuple[dict, dict]:
-    """``(env fields, run fields)`` that the flags set."""
+    """``(env fields, run fields)`` that the flags set; the physics flags as ``physics``."""
 
     def given(cls):
         return {
@@ -114,4 +131,15 @@ def overrides(args) -> tuple[dict, dict]:
             if getattr(args, f.name) is not None
         }
 
-    return given(jaxuav.EnvConfig), given(dqn_config.DQNConfig)
+    run = given(dqn_config.DQNConfig)
+    physics = physics_overrides(args)
+    if physics:
+        run["physics"] = physics
+    return given(jaxuav.EnvConfig), run
+
+
+def physics_overrides(args) -> dict[str, float]:
+    """The :class:`jaxuav.EnvParams` fields that the physics flags set."""
+    fields = config_fields(jaxuav.EnvParams)
+    values = {f.name: getattr(args, PHYSICS_DEST.format(f.name), None) for f in fields}
+    return {name: value for name, value in values.items() if value is not None}

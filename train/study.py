@@ -85,7 +85,7 @@ ON_TUNED = ("tuned", "tuned_vdn", "tuned_index")
 
 #: Harder configurations (overrides of the 2 × 2 × 2 paper physics).
 HARDER: dict[str, dict] = {
-    "antennas_50": {"num_antennas": 50.0},
+    "antennas_50": {"physics": {"num_antennas": 50.0}},
     "pilots_3": {"env": {"num_pilots": 3}},
     "users_2_uav_1": {"env": {"num_uavs": 1}},
     "users_3_pilots_2": {"env": {"num_users": 3}},
@@ -103,7 +103,7 @@ PANEL: dict[str, dict] = {
     "pilots_3": {"users_seed": 14, "env": {"num_pilots": 3}},
     "users_3_pilots_2": {"users_seed": 15, "env": {"num_users": 3}},
     "users_4_pilots_2": {"users_seed": 16, "env": {"num_users": 4}},
-    "antennas_50": {"users_seed": 17, "num_antennas": 50.0},
+    "antennas_50": {"users_seed": 17, "physics": {"num_antennas": 50.0}},
     "uav_1_users_2": {"users_seed": 18, "env": {"num_uavs": 1}},
     "uav_3_users_6_pilots_4": {
         "users_seed": 19,
@@ -247,7 +247,7 @@ def _merge(a: dict, b: dict) -> dict:
 def reference_of(config: DQNConfig, cache: dict) -> tuple[str, float, float]:
     """``(name, per-step value, relaxed per step)``: the best known value (exact, else best
     response) and the paper's relaxed bound."""
-    key = (config.env, config.num_antennas, config.users_seed)
+    key = (config.env, config.physics, config.users_seed)
     if key not in cache:
         _, env_params = make_env(config)
         ref = reference_values(env_params, config.env, jax.random.key(0), ("best_response",))

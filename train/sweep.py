@@ -95,7 +95,7 @@ def build_points(args) -> list[Point]:
         elif args.axis == "users":
             env_overrides["num_users"] = _whole(value, "users")
         elif args.axis == "antennas":
-            overrides["num_antennas"] = float(value)
+            physical["num_antennas"] = float(value)
         else:
             physical[args.axis] = float(value)
         config = preset(args.preset, env_overrides=env_overrides, **overrides)
@@ -141,10 +141,9 @@ def train_and_play(points: list[Point], num_seeds: int, base_seed: int) -> np.nd
 
 
 def _shape_key(config) -> str:
-    # Configs equal up to num_antennas compile to the same program (M lives in params).
-    fields = config.to_dict()
-    fields.pop("num_antennas")
-    return json.dumps(fields, sort_keys=True)
+    # A physical axis lives in the points' params, not their configs: equal configs
+    # compile to one program, vmapped over the stacked params.
+    return json.dumps(config.to_dict(), sort_keys=True)
 
 
 def bounds_and_heuristics(point: Point, key: jax.Array) -> dict:

@@ -76,7 +76,7 @@ def make_env(config: DQNConfig, training: bool = False, **physical):
         env_config = dataclasses.replace(env_config, start="random")
     env = jaxuav.UAVEnv(env_config)
     key = jax.random.key(config.users_seed)
-    return env, env.default_params(key, num_antennas=config.num_antennas, **physical)
+    return env, env.default_params(key, **{**config.physical, **physical})
 
 
 def epsilon(config: DQNConfig, step: jax.Array) -> jax.Array:
