@@ -101,12 +101,12 @@ def prepare_variant(variant: str, seeds: int, episode_length: int):
 
         return play_anchor, compile_s
     if variant == "ours_tree_head":  # this process only: each variant runs in its own
-        import train.algos.td
+        import train.optim.interface
 
-        class TreeHeadLazyAdam(train.algos.td.LazyAdam):
+        class TreeHeadLazyAdam(train.optim.interface.LazyAdam):
             ravel_head = False
 
-        train.algos.td.LazyAdam = TreeHeadLazyAdam
+        train.optim.interface.LazyAdam = TreeHeadLazyAdam
     cfg = preset(
         "paper",
         num_episodes=1,

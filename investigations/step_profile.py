@@ -47,7 +47,6 @@ def make_stage_run(stage: str, steps: int):
         continue_at,
         epsilon,
         epsilon_greedy,
-        learn_count,
         make_chunk,
         make_env,
         make_network,
@@ -57,6 +56,7 @@ def make_stage_run(stage: str, steps: int):
     )
     from train.algos.network import q_from_input_rows
     from train.config import preset
+    from train.optim.schedule import learn_count
 
     level = STAGES.index(stage)
     cfg = preset("paper", num_episodes=1, chunk_episodes=1, env_overrides={"episode_length": steps})

@@ -107,3 +107,16 @@ def test_the_algorithms_import_no_run_machinery():
             assert not any(t.startswith("train.run") for t in targets), (module, targets)
         if module.startswith("train.optim"):
             assert not any(t.startswith("train.algos") for t in targets), (module, targets)
+
+
+def test_no_algorithm_function_takes_an_adam_count_or_phase():
+    """The optimiser's count and phase reach the algorithms only inside its bound views."""
+    offenders = []
+    for path in (ROOT / "train" / "algos").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef):
+                names = {a.arg for a in node.args.args + node.args.kwonlyargs}
+                if names & {"count", "phase", "phases"}:
+                    offenders.append(f"{path.name}:{node.name}")
+    # with_adam_count sets the count on purpose (benchmarks start a later phase with it).
+    assert offenders == ["dqn.py:with_adam_count"], offenders

@@ -11,6 +11,7 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 from train.optim.lazy_adam import LazyAdam, gauss2
+from train.optim.schedule import Phase
 from train.optim.sparse_adam import SparseAdam
 
 NUM_ROWS, WIDTH, BATCH = 300, 16, 10
@@ -311,7 +312,7 @@ def test_quick_episode_across_the_lazy_phases_is_dense_adams(start_episode):
 )
 def test_training_every_fourth_step_keeps_lazy_adam_exact(start_episode):
     """``train_every=4``: the lazy optimiser's phases and row bound follow the sparser count."""
-    from train.algos.dqn import learn_count
+    from train.optim.schedule import learn_count
 
     lazy, distance, float32_distance = _compare(start_episode, train_every=4)
     assert distance <= max(1e-5, 4 * float32_distance)
@@ -404,12 +405,12 @@ def test_a_non_finite_gradient_stays_in_its_own_row():
 
 
 def test_a_program_compiles_the_phases_its_episodes_reach():
-    from train.algos.dqn import episode_phases, make_learner
+    from train.algos.dqn import episode_plan, make_learner
     from train.config import preset
 
     def phases(name, **kw):
         cfg = preset(name, **kw)
-        return episode_phases(make_learner(cfg), 0, cfg.num_episodes)
+        return episode_plan(make_learner(cfg), 0, cfg.num_episodes).phases
 
     # 8 x 50 steps: Adam steps 0..391, all before the row-sparse phase (step 1000).
     assert phases("tiny", num_episodes=8, env_overrides={"episode_length": 50}) == ("dense",)
@@ -419,8 +420,8 @@ def test_a_program_compiles_the_phases_its_episodes_reach():
     # The paper's first episode (2000 steps) already crosses step 1000; it reaches the table.
     assert phases("paper") == ("dense", "middle", "steady")
     assert phases("tiny", optimizer="adam_dense") == (None,)  # one phase: no branches
-    late = episode_phases(make_learner(preset("paper")), 20, 30)  # Adam steps past 39 991
-    assert late == ("steady",)
+    late = episode_plan(make_learner(preset("paper")), 20, 30)  # Adam steps past 39 991
+    assert late.phases == ("steady",)
 
 
 def test_an_episode_across_the_table_switch_plays_as_the_run_time_branches():
@@ -442,20 +443,22 @@ def test_an_episode_across_the_table_switch_plays_as_the_run_time_branches():
     init, run = L.make_chunk(cfg)
     carry = jax.jit(lambda k: run(init(k), 1, 0, episodes=(0, 1))[0])(jax.random.key(3))
     carry = L.continue_at(cfg, carry, 180)
-    record = L.record_shape(learner, carry, None)
+    branch = Phase(learner.optimizer, learner.schedule)  # the run-time branch, phase None
+    record = L.record_shape(learner, carry, branch)
 
     def branching(carry):
         zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), record)
         steps = 180 * 100 + jnp.arange(100, dtype=jnp.int32)
-        body = functools.partial(L.accumulate, learner, phase=None)
+        body = functools.partial(L.accumulate, learner, code=branch)
         (carry, sums), _ = jax.lax.scan(body, (carry, zeros), steps)
-        return L.up_to_date(learner, carry, L.learn_count(181 * 100, cfg.batch_size)), sums
+        return L.up_to_date(learner, carry, branch.at(181 * 100)), sums
 
     phased, metrics = jax.jit(lambda c: run(c, 1, 180))(carry)
     reference, sums = jax.jit(branching)(carry)
-    assert L.episode_phases(learner, 180, 181) == ("middle", "steady")
+    plan = L.episode_plan(learner, 180, 181)
+    assert plan.phases == ("middle", "steady")
     # Without the chunk's closing materialization: every row current as of the switch.
-    episode = functools.partial(L.run_episode, learner, phases=("middle", "steady"), record=record)
+    episode = functools.partial(L.run_episode, learner, plan=plan, record=record)
     last = np.asarray(jax.jit(episode)(carry, jnp.int32(180))[0].opt_state.rows.last)
     bias_until = LazyAdam(cfg.learning_rate).bias_until
     assert last.min() == bias_until + 1 and (last == bias_until + 1).mean() > 0.5
@@ -574,7 +577,7 @@ def test_the_dense_phase_on_the_drawn_rows_is_dense_adam():
 
 
 def test_a_bound_too_small_leaves_drawn_rows_behind():
-    # The bound is a promise the trainer keeps (train.algos.td.LazyRows.rows_bound);
+    # The bound is a promise the trainer keeps (train.optim.interface.LazyRows.rows_bound);
     # this shows that the drawn-rows step depends on it, so the test above tests it.
     rows = np.tile(np.arange(BATCH * 20).reshape(20, BATCH), (3, 1))
     grads = np.ones((rows.shape[0], BATCH, WIDTH))

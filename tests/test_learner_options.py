@@ -434,7 +434,7 @@ def test_matching_shapes_the_stored_reward_and_refuses_too_many_assignments():
 @pytest.mark.parametrize("batch_size", [1, 10])
 def test_train_every_counts_the_steps_that_learn(every, batch_size):
     """``learn_count`` counts the steps ``learns_at`` names; ``first_step_of_count`` inverts it."""
-    from train.algos.dqn import first_step_of_count, learn_count, learns_at
+    from train.optim.schedule import first_step_of_count, learn_count, learns_at
 
     steps = np.arange(120)
     due = np.asarray([bool(learns_at(n, batch_size, every)) for n in steps])

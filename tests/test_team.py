@@ -12,6 +12,7 @@ import jaxuav
 from train.algos import dqn as L
 from train.algos import replay, team
 from train.config import DQNConfig
+from train.optim.schedule import At, Phase
 
 
 def _batch(reward, terminated):
@@ -80,12 +81,16 @@ def _phase(learner, first_count, end_count):
     return optimizer.phases[int(optimizer.span_phase(first_count, end_count))]
 
 
+def _code(learner, phase):
+    return Phase(learner.optimizer, learner.schedule, phase)
+
+
 def _filled(learner, key):
     """A carry whose memory holds 30 steps of the VDN learner (it learns from step 8 on)."""
-    phase = _phase(learner, 0, int(L.learn_count(30, learner.config.batch_size)))
+    code = _code(learner, _phase(learner, 0, int(learner.schedule.count(30))))
 
     def steps(carry):
-        step = lambda c, n: (L.env_step(learner, c, n, phase)[0], None)  # noqa: E731
+        step = lambda c, n: (L.env_step(learner, c, n, code)[0], None)  # noqa: E731
         return jax.lax.scan(step, carry, jnp.arange(30, dtype=jnp.int32))[0]
 
     return jax.jit(steps)(L.init_carry(learner, key))
@@ -143,9 +148,11 @@ def test_one_vdn_step_equals_adam_on_the_joint_loss(optimizer, obs_mode, count, 
 
     @jax.jit  # one program each, not an eager dispatch (and compile) per operation
     def learned(carry, key):
-        params, opt_state, loss = L.learn(learner, carry, key, True, jnp.int32(count), phase)
+        opt = At(learner.optimizer, jnp.int32(count), phase)
+        params, opt_state, loss = L.learn(learner, carry, key, True, opt)
         stepped = carry.replace(params=params, opt_state=opt_state)
-        return L.up_to_date(learner, stepped, jnp.int32(count + 1), phase).params, loss
+        after = At(learner.optimizer, jnp.int32(count + 1), phase)
+        return L.up_to_date(learner, stepped, after).params, loss
 
     params, loss = learned(fresh, key)
     expected, expected_loss = jax.jit(lambda c, k: _reference_step(learner, c, k, count))(

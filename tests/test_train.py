@@ -476,6 +476,7 @@ def test_target_network_syncs_on_schedule(unit, every):
 def test_step_counted_copies_between_segments_are_the_per_step_copies():
     """``play_steps`` copies the target between runs of P steps: the same as a check per step."""
     from train.algos import dqn as L
+    from train.optim.schedule import Phase
 
     period = 7  # 30-step episodes: copies after steps 6, 13, 20, 27, then 34, 41, ...
     cfg = tiny(
@@ -488,10 +489,11 @@ def test_step_counted_copies_between_segments_are_the_per_step_copies():
     )
     learner = L.make_learner(cfg)
     carry = jax.jit(lambda key: L.init_carry(learner, key))(jax.random.key(0))
+    code = Phase(learner.optimizer, learner.schedule)  # the one phase of adam_dense
 
     def per_step(c, n):
-        c, _ = L.env_step(learner, c, n, None)
-        return L.sync_if(learner, (n + 1) % period == 0, c, L.step_count(cfg, n + 1), None), None
+        c, _ = L.env_step(learner, c, n, code)
+        return L.sync_if(learner, (n + 1) % period == 0, c, code.at(n + 1)), None
 
     reference = jax.jit(lambda c: jax.lax.scan(per_step, c, jnp.arange(60, dtype=jnp.int32))[0])
     segmented = jax.jit(lambda c: L.run_chunk(learner, c, 2, 0)[0])

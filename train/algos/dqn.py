@@ -37,10 +37,12 @@ import numpy as np
 from flax import struct
 
 import jaxuav
-from train.algos import replay, shaping, td, team, threefry
+from train.algos import replay, shaping, team, threefry
 from train.algos.network import QNetwork
-from train.algos.td import td_loss_of_q, td_target  # noqa: F401  (public here too)
+from train.algos.td import TDLoss, td_loss_of_q, td_target  # noqa: F401  (public here too)
 from train.config import DQNConfig, chunk_size
+from train.optim import interface
+from train.optim.schedule import LearnSchedule, Plan
 
 # Same bits, fewer ops per draw inside the step (train/algos/threefry.py).
 threefry.unroll_on_cpu()
@@ -106,53 +108,24 @@ def make_network(config: DQNConfig, env) -> QNetwork:
 
 
 def make_optimizer(config: DQNConfig, env=None):
-    """The optimiser a config names, unwrapped (see :func:`train.algos.td.make_optimizer`)."""
-    return td.make_optimizer(config, _one_hot(env))
+    """The optimiser a config names, unwrapped (:func:`train.optim.interface.make_optimizer`)."""
+    return interface.make_optimizer(config, _one_hot(env))
 
 
 def _one_hot(env) -> bool:
     return env is None or isinstance(env.observation_space, jaxuav.spaces.Discrete)
 
 
-def learn_count(step_number, batch_size: int, every: int = 1):
-    """Adam steps taken before environment step ``step_number`` (0-based) of a run.
-
-    Learning starts at the step whose transition fills the memory to one batch, step
-    ``batch_size - 1``, and from there takes a step every ``every`` environment steps
-    (:func:`learns_at`). The value is unbatched under a vmap over seeds, so the lazy
-    optimiser's phase branches stay real branches.
-    """
-    started = jnp.maximum(jnp.asarray(step_number, jnp.int32) - (batch_size - 1), 0)
-    if every == 1:
-        return started
-    return (started + (every - 1)) // every
-
-
-def learns_at(step_number, batch_size: int, every: int):
-    """Whether environment step ``step_number`` takes an Adam step (``train_every``).
-
-    The steps ``batch_size - 1 + j * every``, ``j = 0, 1, …``: :func:`learn_count` counts
-    them.
-    """
-    since = jnp.asarray(step_number, jnp.int32) - (batch_size - 1)
-    return (since >= 0) & (since % every == 0)
-
-
-def first_step_of_count(count: int, batch_size: int, every: int = 1) -> int:
-    """The first environment step whose :func:`learn_count` is ``count`` (Python ints)."""
-    return 0 if count <= 0 else (batch_size - 1) + (count - 1) * every + 1
-
-
-def step_count(config: DQNConfig, step_number):
-    """:func:`learn_count` of a config: the Adam steps before ``step_number``."""
-    return learn_count(step_number, config.batch_size, config.train_every)
+def learn_schedule(config: DQNConfig) -> LearnSchedule:
+    """Which environment steps of a run take an Adam step (``batch_size``, ``train_every``)."""
+    return LearnSchedule(config.batch_size, config.train_every)
 
 
 @dataclasses.dataclass(frozen=True)
 class Learner:
     """What a step needs besides the carry: the config, the env, the network, the optimiser.
 
-    ``optimizer`` has the interface of :mod:`train.algos.td` and ``team`` that of
+    ``optimizer`` has the interface of :mod:`train.optim.interface` and ``team`` that of
     :mod:`train.algos.team`; the functions below never ask which one they hold.
     """
 
@@ -167,12 +140,17 @@ class Learner:
     def num_agents(self) -> int:
         return self.env.num_agents
 
+    @property
+    def schedule(self) -> LearnSchedule:
+        return learn_schedule(self.config)
+
 
 def make_learner(config: DQNConfig, env=None, env_params=None, network=None) -> Learner:
     if env is None:
         env, env_params = make_env(config, training=True)
     network = network or make_network(config, env)
-    optimizer = td.for_trainer(config, network, _one_hot(env))
+    loss = TDLoss(network, config.double_dqn, config.loss, config.huber_delta)
+    optimizer = interface.for_loss(config, loss, _one_hot(env))
     return Learner(config, env, env_params, network, optimizer, team.make_team(config))
 
 
@@ -203,10 +181,13 @@ def init_carry(learner: Learner, key: jax.Array) -> Carry:
     )
 
 
-def act(learner: Learner, carry: Carry, key_explore, key_random, count, phase) -> jax.Array:
-    """Every agent's ε-greedy action ``[A]`` at its current observation."""
-    q_values = functools.partial(learner.optimizer.q_values, count=count, phase=phase)
-    q = jax.vmap(q_values)(carry.params, carry.opt_state, carry.obs)
+def act(learner: Learner, carry: Carry, key_explore, key_random, opt) -> jax.Array:
+    """Every agent's ε-greedy action ``[A]`` at its current observation.
+
+    ``opt``: the optimiser at this step (:class:`train.optim.schedule.At`), which reads the
+    current weights.
+    """
+    q = jax.vmap(opt.q_values)(carry.params, carry.opt_state, carry.obs)
     return epsilon_greedy(key_explore, key_random, q, epsilon(learner.config, carry.global_step))
 
 
@@ -256,30 +237,27 @@ def sample(learner: Learner, memory: replay.ReplayState, key: jax.Array):
     )
 
 
-def learn(learner: Learner, carry: Carry, key: jax.Array, enabled, count, phase):
+def learn(learner: Learner, carry: Carry, key: jax.Array, enabled, opt):
     """One optimiser step per agent on a fresh minibatch: ``(params, opt_state, loss [A])``."""
     batch, discount = sample(learner, carry.memory, key)
-    batch = learner.team.batch(learner.optimizer, carry, batch, discount, count, phase)
-    step = functools.partial(learner.optimizer.learn, phase=phase)
-    return jax.vmap(step, in_axes=(0, 0, 0, 0, 0, None, None))(
-        carry.params, carry.target_params, carry.opt_state, batch, discount, enabled, count
+    batch = learner.team.batch(opt, carry, batch, discount)
+    return jax.vmap(opt.learn, in_axes=(0, 0, 0, 0, 0, None))(
+        carry.params, carry.target_params, carry.opt_state, batch, discount, enabled
     )
 
 
-def up_to_date(learner: Learner, carry: Carry, count, phase=None) -> Carry:
+def up_to_date(learner: Learner, carry: Carry, opt) -> Carry:
     """The carry with every parameter current (a no-op but for the lazy optimiser)."""
-    params, opt_state = jax.vmap(lambda p, s: learner.optimizer.up_to_date(p, s, count, phase))(
-        carry.params, carry.opt_state
-    )
+    params, opt_state = jax.vmap(opt.up_to_date)(carry.params, carry.opt_state)
     return carry.replace(params=params, opt_state=opt_state)
 
 
-def sync_if(learner: Learner, sync, carry: Carry, count, phase) -> Carry:
+def sync_if(learner: Learner, sync, carry: Carry, opt) -> Carry:
     """Where ``sync`` (unbatched), bring the online network up to date and copy it."""
     tau = learner.config.target_tau
 
     def synced():
-        current = up_to_date(learner, carry, count, phase)
+        current = up_to_date(learner, carry, opt)
         if tau == 1.0:
             return current.params, current.opt_state, current.params
         target = jax.tree.map(
@@ -295,9 +273,10 @@ def sync_if(learner: Learner, sync, carry: Carry, count, phase) -> Carry:
     return carry.replace(params=params, opt_state=opt_state, target_params=target)
 
 
-def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> tuple[Carry, dict]:
+def env_step(learner: Learner, carry: Carry, step_number: jax.Array, code) -> tuple[Carry, dict]:
     """One environment step of every agent, its transition stored, one learning step.
 
+    ``code``: the optimiser phase this step is compiled in (:class:`train.optim.schedule.Phase`).
     The target copy of ``target_update_unit="steps"`` is not here but in the loops over
     steps (:func:`play_steps`), between runs of ``target_update_every`` steps.
     """
@@ -305,8 +284,8 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
     key, key_explore, key_random, key_env, key_sample = jax.random.split(
         jax.random.wrap_key_data(carry.key), 5
     )
-    count = step_count(config, step_number)
-    action = act(learner, carry, key_explore, key_random, count, phase)
+    opt = code.at(step_number)
+    action = act(learner, carry, key_explore, key_random, opt)
     obs, env_state, reward, terminated, truncated, info = learner.env.step(
         key_env, carry.env_state, action, learner.env_params
     )
@@ -317,12 +296,12 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
     carry = carry.replace(memory=replay.add(carry.memory, stored, slot))
     # Once the memory holds a batch every step learns (learn gates the first steps).
     # In the steady phase the memory is long full: a static True compiles no gate.
-    can_learn = True if phase == "steady" else replay.can_sample(carry.memory, config.batch_size)
+    can_learn = True if code.steady else replay.can_sample(carry.memory, config.batch_size)
     if config.train_every == 1:
-        params, opt_state, loss = learn(learner, carry, key_sample, can_learn, count, phase)
+        params, opt_state, loss = learn(learner, carry, key_sample, can_learn, opt)
     else:
         can_learn, (params, opt_state, loss) = every_kth_learn(
-            learner, carry, key_sample, can_learn, count, phase, step_number
+            learner, carry, key_sample, can_learn, opt
         )
     carry = carry.replace(
         params=params,
@@ -335,21 +314,20 @@ def env_step(learner: Learner, carry: Carry, step_number: jax.Array, phase) -> t
     return carry, step_record(reward, loss, can_learn, info)
 
 
-def every_kth_learn(learner: Learner, carry: Carry, key, can_learn, count, phase, step_number):
+def every_kth_learn(learner: Learner, carry: Carry, key, can_learn, opt):
     """``(learned, (params, opt_state, loss))`` of a step under ``train_every = K > 1``.
 
-    The Adam step runs only on the steps :func:`learns_at` names: ``step_number`` is
-    unbatched under a vmap over seeds, so the ``lax.cond`` is a real branch and the
-    other K - 1 steps cost no gradient.
+    The Adam step runs only on the steps the schedule names (``opt.due``): the step
+    number is unbatched under a vmap over seeds, so the ``lax.cond`` is a real branch and
+    the other K - 1 steps cost no gradient.
     """
-    config = learner.config
-    due = learns_at(step_number, config.batch_size, config.train_every)
+    due = opt.due
 
     def skipped():
         loss = jnp.zeros((learner.num_agents,), jnp.float32)
         return carry.params, carry.opt_state, loss
 
-    stepped = lambda: learn(learner, carry, key, can_learn, count, phase)  # noqa: E731
+    stepped = lambda: learn(learner, carry, key, can_learn, opt)  # noqa: E731
     return due & can_learn, jax.lax.cond(due, stepped, skipped)
 
 
@@ -366,17 +344,17 @@ def step_record(reward, loss, can_learn, info) -> dict:
     return record
 
 
-def accumulate(learner: Learner, loop, step_number, phase):
+def accumulate(learner: Learner, loop, step_number, code):
     # Running sums in the carry: a fixed, sequential order of additions, so a chunked
     # run reduces exactly like a single scan (a stacked jnp.sum may be reordered).
     carry, sums = loop
-    carry, record = env_step(learner, carry, step_number, phase)
+    carry, record = env_step(learner, carry, step_number, code)
     sums = {k: (v if k == "final_uav_xy_m" else sums[k] + v) for k, v in record.items()}
     return (carry, sums), None
 
 
-def play_steps(learner: Learner, loop, lower, upper, phase):
-    """Steps ``[lower, upper)`` in ``phase``'s code, and the step-counted target copies.
+def play_steps(learner: Learner, loop, lower, upper, code):
+    """Steps ``[lower, upper)`` in ``code``'s optimiser phase, and the step-counted target copies.
 
     With ``target_update_unit="steps"`` and period ``P``, the target is copied after every
     step ``n`` with ``(n + 1) % P == 0``: the steps run in segments between those points
@@ -384,7 +362,7 @@ def play_steps(learner: Learner, loop, lower, upper, phase):
     whole network and its moments on every step (about 4.5x the step's cost on the quick
     preset). The bounds are unbatched under a vmap over seeds, so the cond is a real branch.
     """
-    step = functools.partial(_step_of_loop, learner, phase)
+    step = functools.partial(_step_of_loop, learner, code)
     if learner.config.target_update_unit != "steps":
         return jax.lax.fori_loop(lower, upper, step, loop)
     config = learner.config
@@ -394,28 +372,27 @@ def play_steps(learner: Learner, loop, lower, upper, phase):
         start = jnp.maximum(lower, j * period)
         stop = jnp.minimum(upper, (j + 1) * period)
         carry, sums = jax.lax.fori_loop(start, stop, step, loop)
-        synced = sync_if(learner, stop == (j + 1) * period, carry, step_count(config, stop), phase)
+        synced = sync_if(learner, stop == (j + 1) * period, carry, code.at(stop))
         return synced, sums
 
     return jax.lax.fori_loop(lower // period, (upper + period - 1) // period, segment, loop)
 
 
-def record_shape(learner: Learner, carry: Carry, phase) -> dict:
+def record_shape(learner: Learner, carry: Carry, code) -> dict:
     """Shapes and dtypes of what one step adds to its episode's metrics (nothing is run).
 
     The same in every optimiser phase; found by tracing one step, so a chunk finds it
     once rather than once per phase branch (tracing is most of a small run's start).
     """
-    step = functools.partial(env_step, learner, phase=phase)
+    step = functools.partial(env_step, learner, code=code)
     return jax.eval_shape(step, carry, jnp.int32(0))[1]
 
 
-def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phases, record: dict):
+def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, plan: Plan, record):
     """One episode: its steps, its metrics and, on a sync episode, the target copy.
 
-    ``phases`` (static): the optimiser phases compiled, in the order of
-    ``optimizer.phase_starts()``; every step of the episode must lie in one of them
-    (:func:`episode_phases`), and plays in that phase's code. ``record``:
+    ``plan`` (static): the optimiser phases compiled (:func:`episode_plan`); every step
+    of the episode must lie in one of them, and plays in that phase's code. ``record``:
     :func:`record_shape`, the shapes of the metric sums.
     """
     config = learner.config
@@ -423,13 +400,13 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
     length = config.steps_per_episode
     first_step = episode_number * length
 
-    if len(learner.optimizer.phases) == 1 and config.target_update_unit == "steps":
+    if not plan.segmented and config.target_update_unit == "steps":
         carry, sums = play_steps(
-            learner, (carry, zeros), first_step, first_step + length, phases[0]
+            learner, (carry, zeros), first_step, first_step + length, plan.first
         )
-    elif len(learner.optimizer.phases) == 1:  # one code for every step
+    elif not plan.segmented:  # one code for every step
         step_numbers = first_step + jnp.arange(length, dtype=jnp.int32)
-        body = functools.partial(accumulate, learner, phase=phases[0])
+        body = functools.partial(accumulate, learner, code=plan.first)
         (carry, sums), _ = jax.lax.scan(body, (carry, zeros), step_numbers)
     else:
         # The phases' loops are a branch of a cond that always takes it. Outside a branch
@@ -438,7 +415,13 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
         # alone (the driver's one seed per call) and a seed of a batch (make_train under
         # vmap) agree bit for bit in the dense phase (tests/test_train.py), though not in
         # the row-sparse ones.
-        play = functools.partial(_phase_segments, learner, first_step=first_step, phases=phases)
+        play = functools.partial(
+            plan.play,
+            first_step=first_step,
+            end_step=first_step + length,
+            play=functools.partial(_play_in, learner),
+            settle=functools.partial(_settle, learner),
+        )
         carry, sums = jax.lax.cond(episode_number >= 0, play, lambda loop: loop, (carry, zeros))
     learned = sums.pop("learned")
     sums["loss"] = sums["loss"] / jnp.maximum(learned, 1.0)
@@ -448,71 +431,38 @@ def run_episode(learner: Learner, carry: Carry, episode_number: jax.Array, phase
         # carry), so this stays a real branch under vmap: the dense copy runs only on
         # sync episodes instead of a select over all weights every episode.
         sync = (episode_number + 1) % config.target_update_every == 0
-        count_after = step_count(config, (episode_number + 1) * length)
-        sync_phase = phases[0] if len(phases) == 1 else None
-        carry = sync_if(learner, sync, carry, count_after, sync_phase)
+        carry = sync_if(learner, sync, carry, plan.any.at((episode_number + 1) * length))
     return carry.replace(episode=carry.episode + 1), sums
 
 
-def phase_step_spans(learner: Learner) -> tuple:
-    """``((phase, first step, end step or None), ...)``: the step numbers of each optimiser phase.
-
-    From ``optimizer.phase_starts()`` through :func:`learn_count` (Python ints); a phase
-    ends where the next begins, the last one never (``None``).
-    """
-    config = learner.config
-    firsts = [
-        (phase, first_step_of_count(count, config.batch_size, config.train_every))
-        for phase, count in learner.optimizer.phase_starts()
-    ]
-    ends = [first for _, first in firsts[1:]] + [None]
-    return tuple((phase, first, end) for (phase, first), end in zip(firsts, ends, strict=True))
+def _play_in(learner: Learner, code, lower, upper, loop):
+    return play_steps(learner, loop, lower, upper, code)
 
 
-def _phase_segments(learner: Learner, loop, first_step, phases):
-    """The episode's steps from ``first_step``, each in the code of its optimiser phase.
-
-    One loop per phase over the steps it holds (none for most episodes), so no step
-    branches over the whole kernel: a ``lax.cond`` whose branches return the kernel and
-    its moments can copy them on every step, at the cost of a dense Adam step. The
-    bounds are unbatched under a vmap over seeds.
-    """
-    end_step = first_step + learner.config.steps_per_episode
-    for phase, start, stop in phase_step_spans(learner):
-        if phase not in phases:
-            continue
-        lower = jnp.clip(start, first_step, end_step)
-        upper = end_step if stop is None else jnp.clip(stop, first_step, end_step)
-        loop = play_steps(learner, loop, lower, upper, phase)
-        if stop is not None and learner.optimizer.up_to_date_after(phase):
-            # The phase's last step was this episode's: bring every parameter up to date.
-            count = step_count(learner.config, stop)
-            left = (first_step < stop) & (stop <= end_step)
-            settled = functools.partial(up_to_date, learner, count=count, phase=phase)
-            carry = jax.lax.cond(left, settled, lambda c: c, loop[0])
-            loop = (carry, loop[1])
-    return loop
+def _settle(learner: Learner, opt, carry: Carry) -> Carry:
+    return up_to_date(learner, carry, opt)
 
 
-def _step_of_loop(learner: Learner, phase, step_number, loop):
-    return accumulate(learner, loop, step_number, phase)[0]
+def _step_of_loop(learner: Learner, code, step_number, loop):
+    return accumulate(learner, loop, step_number, code)[0]
 
 
-def episode_phases(learner: Learner, first_episode: int, end_episode: int) -> tuple:
-    """The optimiser phases (of ``optimizer.phase_starts()``) that episodes ``[first, end)`` reach.
+def episode_plan(learner: Learner, first_episode: int, end_episode: int) -> Plan:
+    """The optimiser phases that episodes ``[first, end)`` reach (static, in order).
 
-    Static, in the optimiser's order. A program that will only ever play these episodes
-    compiles only their code: a short run inside the lazy optimiser's dense phase
-    compiles one phase of three.
+    A program that will only ever play these episodes compiles only their code: a short
+    run inside the lazy optimiser's dense phase compiles one phase of three.
     """
     length = learner.config.steps_per_episode
     first = first_episode * length
     last = max(end_episode, first_episode + 1) * length - 1  # the last step number
-    return tuple(
-        phase
-        for phase, start, stop in phase_step_spans(learner)
-        if start <= last and (stop is None or first < stop)
-    )
+    return Plan.reaching(learner.optimizer, learner.schedule, first, last)
+
+
+def every_phase(learner: Learner) -> Plan:
+    """Every phase of the optimiser compiled (a program for any episode)."""
+    phases = tuple(phase for phase, _ in learner.optimizer.phase_starts())
+    return Plan(learner.optimizer, learner.schedule, phases)
 
 
 def run_chunk(
@@ -531,25 +481,24 @@ def run_chunk(
     ``steady`` (static) compiles the optimiser's steady phase alone, for chunks where
     :func:`steady_chunk` holds. ``episodes`` (static ``(first, end)``) promises that
     this program only ever plays episodes in ``[first, end)`` and compiles only the
-    phases they reach (:func:`episode_phases`); a step outside them would not be played.
+    phases they reach (:func:`episode_plan`); a step outside them would not be played.
     ``None`` compiles every phase.
     """
     config = learner.config
     first = jnp.asarray(first_episode, jnp.int32)
     numbers = first + jnp.arange(num_episodes, dtype=jnp.int32)
     if steady:
-        phases = ("steady",)
+        plan = Plan(learner.optimizer, learner.schedule, ("steady",))
     elif episodes is None:
-        phases = tuple(phase for phase, _ in learner.optimizer.phase_starts())
+        plan = every_phase(learner)
     else:
-        phases = episode_phases(learner, *episodes)
-    record = record_shape(learner, carry, phases[0])
-    body = functools.partial(run_episode, learner, phases=phases, record=record)
+        plan = episode_plan(learner, *episodes)
+    record = record_shape(learner, carry, plan.first)
+    body = functools.partial(run_episode, learner, plan=plan, record=record)
 
     carry, metrics = jax.lax.scan(body, carry, numbers)
     end = (first + num_episodes) * config.steps_per_episode
-    final_phase = phases[0] if len(phases) == 1 else None
-    return up_to_date(learner, carry, step_count(config, end), final_phase), metrics
+    return up_to_date(learner, carry, plan.any.at(end)), metrics
 
 
 def make_chunk(
@@ -576,9 +525,9 @@ def steady_chunk(config: DQNConfig, first_episode) -> bool:
     bias-corrected phases (:meth:`train.optim.lazy_adam.LazyAdam.is_steady`); works on
     Python ints and on traced values.
     """
-    optimizer = td.for_trainer(config, None, one_hot=config.env.obs_mode == "index")
-    count = step_count(config, jnp.asarray(first_episode) * config.steps_per_episode)
-    return optimizer.is_steady(count)
+    optimizer = interface.for_loss(config, None, one_hot=config.env.obs_mode == "index")
+    step_number = jnp.asarray(first_episode) * config.steps_per_episode
+    return optimizer.is_steady(learn_schedule(config).count(step_number))
 
 
 def make_train(config: DQNConfig, env=None, env_params=None) -> Callable[[jax.Array], tuple]:
@@ -611,7 +560,7 @@ def with_adam_count(carry: Carry, count: int) -> Carry:
     To play on at a later episode use :func:`continue_at`, which also turns the replay
     ring to that episode's write slot; this alone is for a learning step at ``count``.
     """
-    return carry.replace(opt_state=td.with_adam_count(carry.opt_state, count))
+    return carry.replace(opt_state=interface.with_adam_count(carry.opt_state, count))
 
 
 def continue_at(config: DQNConfig, carry: Carry, episode: int) -> Carry:
@@ -624,7 +573,7 @@ def continue_at(config: DQNConfig, carry: Carry, episode: int) -> Carry:
     trainer writes at that episode's first step (its step number modulo the capacity).
     """
     step_number = episode * config.steps_per_episode
-    carry = with_adam_count(carry, int(step_count(config, step_number)))
+    carry = with_adam_count(carry, int(learn_schedule(config).count(step_number)))
     move = replay.moved_to
     for _ in range(carry.memory.position.ndim):  # a carry of one seed or of a batch of them
         move = jax.vmap(move, (0, None))

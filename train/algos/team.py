@@ -18,7 +18,7 @@ argmax). Execution stays decentralised: each drone takes the argmax of its own `
 The gradient of ``L`` with respect to drone ``i``'s weights is that of its own TD loss
 ``(Q_i(o_i, a_i) - y_i)²`` with the other drones' terms held fixed:
 ``y_i = y - Σ_{j≠i} Q_j(o_j, a_j)``. So VDN is computed as every drone's ordinary step
-(any optimiser of :mod:`train.algos.td`, the lazy row path included) on a batch whose
+(any optimiser of :mod:`train.optim.interface`, the lazy row path included) on a batch whose
 reward is replaced by the one that makes its own target ``y_i`` (:func:`shared_rewards`).
 Every drone samples the same slots, so the batch is one batch of joint transitions. The
 Huber loss of the joint TD error has the same per-drone identity.
@@ -51,7 +51,7 @@ class Independent:
         share = info["team_reward"].astype(reward.dtype) / reward.shape[0]
         return (1.0 - self.team_spirit) * reward + self.team_spirit * share
 
-    def batch(self, optimizer, carry, batch, discount, count, phase) -> replay.Transition:
+    def batch(self, opt, carry, batch, discount) -> replay.Transition:
         return batch
 
 
@@ -64,20 +64,24 @@ class ValueDecomposition:
     def stored_reward(self, reward: jax.Array, info: dict) -> jax.Array:
         return jnp.broadcast_to(info["team_reward"], reward.shape).astype(reward.dtype)
 
-    def batch(self, optimizer, carry, batch, discount, count, phase) -> replay.Transition:
-        q_taken, next_value = jax.vmap(
-            functools.partial(agent_terms, optimizer, count=count, phase=phase)
-        )(carry.params, carry.target_params, carry.opt_state, batch)
+    def batch(self, opt, carry, batch, discount) -> replay.Transition:
+        """``batch`` with each drone's reward the one whose own target is its share of VDN's.
+
+        ``opt``: the optimiser at this step (:class:`train.optim.schedule.At`).
+        """
+        q_taken, next_value = jax.vmap(functools.partial(agent_terms, opt))(
+            carry.params, carry.target_params, carry.opt_state, batch
+        )
         return batch.replace(reward=shared_rewards(batch, discount, q_taken, next_value))
 
 
-def agent_terms(optimizer, params, target_params, opt_state, batch, count, phase):
+def agent_terms(opt, params, target_params, opt_state, batch):
     """One drone's ``Q_i(o_i, a_i) [B]`` (current weights) and ``V_i(o_i') [B]`` (target)."""
-    q_values = jax.vmap(lambda obs: optimizer.q_values(params, opt_state, obs, count, phase))
+    q_values = jax.vmap(lambda obs: opt.q_values(params, opt_state, obs))
     q = q_values(batch.obs)
     q_taken = jnp.take_along_axis(q, batch.action[:, None], axis=1)[:, 0]
-    q_next = optimizer.loss.network.apply(target_params, batch.next_obs)
-    if optimizer.loss.double_dqn:
+    q_next = opt.loss.network.apply(target_params, batch.next_obs)
+    if opt.loss.double_dqn:
         best = jnp.argmax(q_values(batch.next_obs), axis=1)
         next_value = jnp.take_along_axis(q_next, best[:, None], axis=1)[:, 0]
     else:

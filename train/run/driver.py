@@ -86,7 +86,7 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
     init, run = make_chunk(config)
     chunk = chunk_size(config)
     # Every chunk of the run lies in these episodes, so the program compiles only the
-    # optimiser phases they reach (learner.episode_phases).
+    # optimiser phases they reach (train.algos.dqn.episode_plan).
     episodes = (0, config.num_episodes)
 
     def init_from_key_data(key_data):
