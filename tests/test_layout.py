@@ -120,3 +120,18 @@ def test_no_algorithm_function_takes_an_adam_count_or_phase():
                     offenders.append(f"{path.name}:{node.name}")
     # with_adam_count sets the count on purpose (benchmarks start a later phase with it).
     assert offenders == ["dqn.py:with_adam_count"], offenders
+
+
+def test_every_registered_learner_provides_what_the_runner_calls():
+    """docs/layout.md "What a new learner provides": the driver reaches a family only so."""
+    from train.algos.registry import FAMILIES
+    from train.config import LEARNERS
+
+    assert set(FAMILIES) == set(LEARNERS)
+    for module in set(FAMILIES.values()):
+        for name in ("make_chunk", "make_train", "seed_keys"):
+            assert callable(getattr(module, name, None)), (module.__name__, name)
+    driver = (ROOT / "train" / "run" / "driver.py").read_text()
+    assert "train.algos.dqn" not in {
+        n.module for n in ast.walk(ast.parse(driver)) if isinstance(n, ast.ImportFrom)
+    }

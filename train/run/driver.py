@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from train.algos.dqn import make_chunk, seed_keys
+from train.algos.registry import family
 from train.config import DQNConfig, chunk_size
 from train.run import compile_share, io, metrics_log, rundir, sharding, signals
 
@@ -83,7 +83,7 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
     """
     if seeds_per_call == "auto":
         seeds_per_call = default_seeds_per_call()
-    init, run = make_chunk(config)
+    init, run = family(config).make_chunk(config)
     chunk = chunk_size(config)
     # Every chunk of the run lies in these episodes, so the program compiles only the
     # optimiser phases they reach (train.algos.dqn.episode_plan).
@@ -94,7 +94,7 @@ def compiled_chunk(config: DQNConfig, mesh=None, seeds_per_call: int | str | Non
 
     jitted_init = jax.jit(jax.vmap(init_from_key_data))
     # One program for every chunk of the run; each episode plays each optimiser phase's
-    # steps in that phase's code (learner.run_episode). The carry is donated: each chunk
+    # steps in that phase's code (train.algos.dqn.run_episode). The carry is donated: each chunk
     # updates weights, moments and memories in place.
     jitted_run = jax.jit(
         jax.vmap(lambda carry, first: run(carry, chunk, first, episodes=episodes), (0, None)),
@@ -201,8 +201,8 @@ def _at_least_two_seeds(fn):
 
 def carry_template(config: DQNConfig, num_seeds: int):
     """Shapes and dtypes of a run's carry (nothing is computed)."""
-    init, _ = make_chunk(config)
-    return jax.eval_shape(jax.vmap(init), seed_keys(0, num_seeds))
+    init, _ = family(config).make_chunk(config)
+    return jax.eval_shape(jax.vmap(init), family(config).seed_keys(0, num_seeds))
 
 
 #: A run holds its carry about three times at a chunk's end: on the device, as the
@@ -372,7 +372,7 @@ def run(
     else:
         manifest = {}
     init_seeds, run_seeds = compiled_chunk(config, mesh, per_call)
-    carry = init_seeds(seed_keys(base_seed, num_seeds))
+    carry = init_seeds(family(config).seed_keys(base_seed, num_seeds))
     bar = Progress(config.num_episodes) if progress and writer else None
     return _train_loop(config, run_dir, carry, 0, None, manifest, run_seeds, bar, stop_after_chunks)
 
@@ -488,7 +488,8 @@ def resume(
         metrics = _load_metrics(run_dir, done)
         carry = sharding.place(host_carry, mesh)
     else:  # killed before the first chunk finished: start over
-        carry = init_seeds(seed_keys(manifest["base_seed"], manifest["num_seeds"]))
+        keys = family(config).seed_keys(manifest["base_seed"], manifest["num_seeds"])
+        carry = init_seeds(keys)
         metrics, done, latest_is_good = None, 0, True
     manifest["placement"] = _placement(mesh)
     writer = sharding.is_writer()
