@@ -135,3 +135,10 @@ def test_every_registered_learner_provides_what_the_runner_calls():
     assert "train.algos.dqn" not in {
         n.module for n in ast.walk(ast.parse(driver)) if isinstance(n, ast.ImportFrom)
     }
+
+
+def test_the_readme_is_a_user_guide_of_at_most_120_lines():
+    readme = (ROOT / "README.md").read_text().splitlines()
+    assert len(readme) <= 120, len(readme)
+    commands = [line for line in readme[:20] if line.startswith("python3 -m venv")]
+    assert len(commands) == 2 and commands[1].endswith("python -m pytest -q"), commands
