@@ -32,7 +32,7 @@ def run_draws(setup: str) -> dict:
 
 def test_unrolled_threefry_gives_the_default_bits_without_loops():
     stock = run_draws("")
-    unrolled = run_draws("from train import threefry; assert threefry.unroll_on_cpu()")
+    unrolled = run_draws("from train.algos import threefry; assert threefry.unroll_on_cpu()")
     assert unrolled["draws"] == stock["draws"]
     if jax.default_backend() == "cpu":
         assert stock["loops"] > 0  # the rolled lowering this replaces
