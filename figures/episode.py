@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
-from train.run import io  # noqa: E402
+from train.run import io, rundir  # noqa: E402
 from train.run.errors import fail, file_errors_as_one_line  # noqa: E402
 
 COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -114,10 +114,14 @@ def write_animation(run_dir: Path, seed: int = 0, frames: int = 80, out: Path | 
     steps = frame_steps(len(trace["team_reward"]), frames)
     animation = FuncAnimation(fig, update, frames=steps)
     tmp = out.with_name(f".{out.name}.tmp.gif")
+    still = out.with_suffix(".png")
+    if out.parent.resolve() == run_dir.resolve():
+        # Listed before they are written, so --overwrite of the run replaces them (and an
+        # interrupted GIF) and nothing of the user's that only shares their names.
+        rundir.record_owned(run_dir, out.name, still.name, tmp.name)
     animation.save(tmp, writer=PillowWriter(fps=10))
     tmp.replace(out)
     update(int(steps[-1]))
-    still = out.with_suffix(".png")
     buffer = stdio.BytesIO()
     fig.savefig(buffer, format="png", dpi=90)
     io.atomic_write_bytes(still, buffer.getvalue())

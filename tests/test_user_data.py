@@ -107,7 +107,44 @@ def test_overwrite_replaces_a_run_and_leaves_nothing_else(run, capsys):
     assert (run / "metrics.npz").read_bytes() != b"old"
 
 
-@pytest.mark.parametrize("name", ["../escaped", "/tmp/absolute", "..", "a/b", "x" * 300])
+@pytest.mark.parametrize("mine", [".my.notes.tmp", "episode-seed7.png", ".notes.txt.ab12cd34.tmp"])
+def test_overwrite_matches_no_pattern_of_a_users_file(run, mine, capsys):
+    """A file is the run's own by name, chunk number, or the ledger: nothing else matches."""
+    (run / mine).write_text("mine")
+    argv = [*TINY_RUN, "--out", str(run.parent), "--name", "run", "--overwrite"]
+    refused(dqn.main, argv, capsys, mine, root=run.parent)
+
+
+def test_overwrite_replaces_what_the_ledger_and_an_interrupted_write_name(run):
+    from train.run import rundir
+
+    rundir.record_owned(run, "episode-seed0.gif", "episode-seed0.png")
+    for name in ("episode-seed0.gif", "episode-seed0.png", ".manifest.json.ab12cd34.tmp"):
+        (run / name).write_text("the project's")
+    dqn.main([*TINY_RUN, "--out", str(run.parent), "--name", "run", "--overwrite"])
+    assert not (run / "episode-seed0.gif").exists()
+    assert not (run / ".manifest.json.ab12cd34.tmp").exists()
+    assert (run / "manifest.json").exists()
+
+
+def test_overwrite_through_a_symlink_replaces_the_run_it_points_to(run, tmp_path, capsys):
+    links = tmp_path / "links"
+    links.mkdir()
+    (links / "latest").symlink_to(run)
+    (run / "metrics.npz").write_bytes(b"old")
+    dqn.main([*TINY_RUN, "--out", str(links), "--name", "latest", "--overwrite"])
+    assert (links / "latest").is_symlink() and (links / "latest").resolve() == run.resolve()
+    assert (run / "manifest.json").exists() and (run / "metrics.npz").read_bytes() != b"old"
+    assert sorted(p.name for p in run.parent.iterdir()) == ["run"]  # no renamed leftover
+    (run / "notes.txt").write_text("mine")  # the target's user file still stops it
+    argv = [*TINY_RUN, "--out", str(links), "--name", "latest", "--overwrite"]
+    refused(dqn.main, argv, capsys, "notes.txt", root=run.parent)
+    (links / "dangling").symlink_to(tmp_path / "nowhere")
+    argv = [*TINY_RUN, "--out", str(links), "--name", "dangling", "--overwrite"]
+    refused(dqn.main, argv, capsys, "symlink to nothing", root=links)
+
+
+@pytest.mark.parametrize("name", ["../escaped", "/tmp/absolute", "..", "a/b", "x" * 300, ""])
 def test_name_is_a_plain_directory_name(name, tmp_path, capsys):
     out = tmp_path / "out"
     out.mkdir()

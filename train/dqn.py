@@ -221,7 +221,8 @@ def _default_placement(args, argv, early):
         try:  # the checks that need no JAX backend (it must start after the workers)
             check_seeds(args.seeds, args.seed)
             config_from_args(args)
-            rundir.check(args.out, args.name or "new-run", rundir.RUN, args.overwrite)
+            name = "new-run" if args.name is None else args.name  # "" is refused by name
+            rundir.check(args.out, name, rundir.RUN, args.overwrite)
         except ValueError:
             num_seeds = None  # main reports it, once
     count = 1 if num_seeds is None else workers.worker_count(num_seeds, workers.cores())
@@ -319,7 +320,9 @@ def _checked(args, given: set[str], mesh):
         return driver.extended(config, args.num_episodes), args.resume
     check_seeds(args.seeds, args.seed)
     config = config_from_args(args)
-    name = args.name or f"{args.preset}-s{args.seeds}-{time.strftime('%Y%m%d-%H%M%S')}"
+    name = args.name
+    if name is None:
+        name = f"{args.preset}-s{args.seeds}-{time.strftime('%Y%m%d-%H%M%S')}"
     if sharding.is_writer():  # the other processes write nothing (and start later)
         run_dir = rundir.check(args.out, name, rundir.RUN, args.overwrite)
     else:

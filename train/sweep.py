@@ -240,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> list[dict]:
     args = build_parser().parse_args(argv)
-    args.name = args.name or args.axis
+    args.name = args.axis if args.name is None else args.name  # "" is refused by name
     try:
         check_seeds(args.seeds, args.seed)
         build_points(args)  # every configuration is validated before any work

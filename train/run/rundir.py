@@ -9,7 +9,13 @@
 * an existing, non-empty ``OUT/NAME`` is replaced only with ``overwrite``, only if it is
   an output of the same command (its marker file parses and holds that command's keys)
   and only if every file in it is one that command writes. Anything else is refused
-  by name, so that nothing a user saved there is deleted.
+  by name, so that nothing a user saved there is deleted. A file is the command's own if
+  it is one of the names it writes, a chunk file of its numbering, an interrupted atomic
+  write of one of those (``.NAME.<token>.tmp``), or a name listed in the folder's
+  :data:`LEDGER` (what ``figures.episode`` adds to a run). No other pattern matches: a
+  user's ``.my.notes.tmp`` or ``episode-seed7.png`` is refused by name.
+* ``OUT/NAME`` may be a symlink: then the output it points to is checked and replaced
+  (the link is kept), and a dangling link is refused.
 
 :func:`create` then replaces by rename-then-delete: the old directory is renamed to a
 hidden sibling, the new one is created, and only then are the old one's own files
@@ -24,6 +30,7 @@ import json
 import os
 import re
 import secrets
+import tempfile
 from pathlib import Path
 
 from train.run import signals
@@ -37,14 +44,51 @@ class OutputKind:
     marker: str
     marker_keys: tuple[str, ...]
     files: tuple[str, ...]
-    hidden: str = r"\..+\.[A-Za-z0-9_]+\.tmp"  # a write interrupted before its rename
-
+    hidden: str = r"(?!)"  # hidden files of the command's own (none by default)
     numbered: str = r"(?!)"  # files one per chunk (none by default)
 
-    def owns(self, name: str) -> bool:
-        return name in self.files or any(
-            re.fullmatch(pattern, name) is not None for pattern in (self.hidden, self.numbered)
+    def owns(self, name: str, ledger: frozenset = frozenset()) -> bool:
+        """Whether ``name`` is this command's file (or an interrupted write of one)."""
+        interrupted = re.fullmatch(r"\.(.+)\.[A-Za-z0-9_]+\.tmp", name)
+        if interrupted is not None and interrupted.group(1) != name:
+            return self._own_name(interrupted.group(1), ledger)
+        return self._own_name(name, ledger)
+
+    def _own_name(self, name: str, ledger: frozenset) -> bool:
+        return (
+            name in self.files
+            or name in ledger
+            or name == LEDGER
+            or any(
+                re.fullmatch(pattern, name) is not None for pattern in (self.hidden, self.numbered)
+            )
         )
+
+
+#: The list of the files that other commands (``figures.episode``) added to an output.
+LEDGER = ".jaxuav-files.json"
+
+
+def ledger_names(path: Path) -> frozenset:
+    """The names :func:`record_owned` listed in ``path``'s :data:`LEDGER` (none if unreadable)."""
+    try:
+        names = json.loads((Path(path) / LEDGER).read_text())
+    except (OSError, ValueError):
+        return frozenset()
+    return (
+        frozenset(n for n in names if isinstance(n, str))
+        if isinstance(names, list)
+        else frozenset()
+    )
+
+
+def record_owned(path: Path, *names: str) -> None:
+    """List ``names`` (files just written into the output ``path``) as the project's own."""
+    listed = sorted(ledger_names(path) | set(names))
+    fd, tmp = tempfile.mkstemp(dir=path, prefix=f".{LEDGER}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(listed, f)
+    os.replace(tmp, Path(path) / LEDGER)
 
 
 RUN = OutputKind(
@@ -60,8 +104,7 @@ RUN = OutputKind(
         "benchmarks.json",
         "figure1.png",
     ),
-    # train.run.metrics_log.CHUNK_NAME, and figures.episode's animation and its last frame
-    numbered=r"metrics\.\d{9}\.npz|episode-seed\d+\.(gif|png)",
+    numbered=r"metrics\.\d{9}\.npz",  # train.run.metrics_log.CHUNK_NAME
 )
 SWEEP = OutputKind(
     "train.sweep",
@@ -74,7 +117,7 @@ STUDY = OutputKind(
     "study.json",
     ("args", "runs"),
     ("study.json", "study.csv", "study.png", "panel.png"),
-    hidden=r"\..+\.[A-Za-z0-9_]+\.tmp|\.worker-\d+\.json",
+    hidden=r"\.worker-\d+\.json",
 )
 
 
@@ -134,6 +177,12 @@ def check(out: Path, name: str, kind: OutputKind, overwrite: bool) -> Path:
     check_out(out)
     check_name(name, out)
     path = Path(out) / name
+    if path.is_symlink():
+        if not path.exists():
+            raise ValueError(
+                f"{path} is a symlink to nothing ({os.readlink(path)}): nothing was written"
+            )
+        path = path.resolve()  # the output it points to is the one checked and replaced
     if path.exists() and not path.is_dir():
         raise ValueError(f"{path} is a file: --name must name a directory")
     if not path.exists() or not any(path.iterdir()):
@@ -148,8 +197,11 @@ def check(out: Path, name: str, kind: OutputKind, overwrite: bool) -> Path:
             f"--overwrite replaces only an output of {kind.command}, and {path} is not one "
             f"(no {kind.marker} of {kind.command}): nothing was deleted"
         )
+    ledger = ledger_names(path)
     foreign = sorted(
-        child.name for child in path.iterdir() if child.is_dir() or not kind.owns(child.name)
+        child.name
+        for child in path.iterdir()
+        if child.is_dir() or not kind.owns(child.name, ledger)
     )
     if foreign:
         raise ValueError(
@@ -168,8 +220,9 @@ def create(out: Path, name: str, kind: OutputKind, overwrite: bool) -> Path:
         with signals.deferred():  # never stopped with the old output renamed and no new one
             os.rename(path, old)
             path.mkdir()
+        ledger = ledger_names(old)
         for child in old.iterdir():
-            if kind.owns(child.name):
+            if kind.owns(child.name, ledger):
                 child.unlink()
         old.rmdir()
     path.mkdir(parents=True, exist_ok=True)
