@@ -519,3 +519,17 @@ def test_every_accepted_schedule_gives_a_finite_epsilon(schedule, decay):
     assert np.all(np.isfinite(eps)) and np.all((eps >= 0) & (eps <= 1)), eps
     with pytest.raises(ValueError, match="eps_decay"):
         preset("tiny", eps_decay=float("inf"), eps_schedule=schedule)
+
+
+def test_the_summary_leads_with_the_best_feasible_value(capsys):
+    summary = {
+        "final_mean_reward_per_step_per_seed": [18.0],
+        "final_window_episodes": 50,
+        "fraction_of_relaxed_per_seed": [0.5],
+        "fraction_of_exact_per_seed": [0.9],
+        "fraction_of_best_response_per_seed": [0.9],
+    }
+    dqn.print_seeds(summary, 100)
+    line = capsys.readouterr().out
+    assert line.index("90.0 % of the exact lattice optimum") < line.index("50.0 % of the relaxed")
+    assert "best response" not in line  # named only where the exact optimum is not known

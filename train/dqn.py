@@ -175,15 +175,16 @@ def greedy_settled(run_dir: Path) -> dict:
 
 
 def print_seeds(summary: dict, steps_per_episode: int) -> None:
-    """One line per seed: its final average against the optima, where its greedy policy settles."""
+    """One line per seed: its final average against the best feasible value (the exact optimum,
+    else best response), then the relaxed bound; and where its greedy policy settles."""
     best = "exact optimum" if "fraction_of_exact_per_seed" in summary else "best known value"
     for seed, value in enumerate(summary["final_mean_reward_per_step_per_seed"]):
         fractions = [
             f"{100 * summary[key][seed]:.1f} % of the {label}"
-            for key, label in (
-                ("fraction_of_relaxed_per_seed", "relaxed optimum"),
+            for key, label in (  # the best feasible value first; relaxed bounds it above
                 ("fraction_of_exact_per_seed", "exact lattice optimum"),
                 ("fraction_of_best_response_per_seed", "best response"),
+                ("fraction_of_relaxed_per_seed", "relaxed bound"),
             )
             if key in summary
             and (
