@@ -144,3 +144,32 @@ def test_ct_rollout_manager_batches_64_environments_under_jit():
     np.testing.assert_allclose(global_reward, 2 * reward, rtol=1e-6)  # sum of 2 team rewards
     assert np.all(np.asarray(done).sum(axis=0) == 2)
     assert np.all(np.isfinite(np.asarray(reward))) and np.all(np.asarray(reward) >= 0)
+
+
+@pytest.mark.parametrize("reward_mode", ["team", "per_agent"])
+def test_the_rollout_manager_gives_the_team_reward_as_the_global_one(reward_mode):
+    """``rewards["__all__"]`` is the team reward once, as in JaxMARL's shared-reward envs."""
+    from jaxuav.wrappers.jaxmarl_env import rollout_manager
+
+    cfg = jaxuav.EnvConfig(episode_length=LENGTH, obs_mode="features", reward_mode=reward_mode)
+    env = rollout_manager(LogWrapper(JaxMARLEnv(cfg)), batch_size=8)
+
+    def rollout(key):
+        key_reset, key_run = jax.random.split(key)
+        _, state = env.batch_reset(key_reset)
+
+        def body(state, key):
+            key_act, key_step = jax.random.split(key)
+            keys = jax.random.split(key_act, env.num_agents)
+            actions = {a: env.batch_sample(k, a) for a, k in zip(env.agents, keys, strict=True)}
+            _, state, reward, _, info = env.batch_step(key_step, state, actions)
+            agents = jnp.stack([reward[a] for a in env.agents])
+            return state, (reward["__all__"], agents, info["team_reward"])
+
+        return jax.lax.scan(body, state, jax.random.split(key_run, LENGTH))[1]
+
+    global_reward, agents, team = jax.jit(rollout)(jax.random.key(5))
+    np.testing.assert_allclose(global_reward, team, rtol=1e-5)
+    if reward_mode == "per_agent":
+        np.testing.assert_allclose(agents.sum(axis=1), team, rtol=1e-5)  # [T, A, B]
+    assert float(np.asarray(team).max()) > 0

@@ -11,7 +11,10 @@ callback, and one object serves any number of environments under ``jax.vmap``.
   int32 index with a ``Discrete(num_states)`` space instead, for learners that gather a
   weight row (as :mod:`train.algos.dqn` does); it does not go through ``CTRolloutManager``.
 * **Rewards** are the agents' entries of :func:`jaxuav.step`'s reward, so they follow
-  ``cfg.reward_mode`` (the team sum for every agent, or each drone's own users).
+  ``cfg.reward_mode`` (the team sum for every agent, or each drone's own users). Build
+  JaxMARL's ``CTRolloutManager`` with :func:`rollout_manager`: the plain one sums the
+  agents' rewards into ``rewards["__all__"]``, ``A`` times the team reward under
+  ``reward_mode="team"``.
 * **Dones.** Episodes never terminate; every agent and ``"__all__"`` are done on the
   step that reaches ``episode_length`` (a time-limit truncation). JaxMARL has no
   truncation flag, so ``infos["truncated"]`` and ``infos["terminated"]`` (``[A]``
@@ -147,3 +150,28 @@ class JaxMARLEnv(MultiAgentEnv):
     def get_avail_actions(self, state: EnvState) -> dict:
         del state
         return {agent: jnp.ones((self.cfg.num_actions,), bool) for agent in self.agents}
+
+
+def rollout_manager(env, batch_size: int, **kwargs):
+    """JaxMARL's ``CTRolloutManager`` over ``env`` with ``rewards["__all__"]`` the team's.
+
+    ``CTRolloutManager`` sets ``rewards["__all__"]`` to the sum of the agents' rewards, and
+    JaxMARL's VDN and QMIX baselines train on it. With ``reward_mode="team"`` every drone's
+    reward is already the team reward, so that sum is ``A`` times it; JaxMARL's own
+    shared-reward environments (SMAX, Overcooked, Hanabi) take one agent's reward there
+    instead, and so does this manager. With ``reward_mode="per_agent"`` the drones' rewards
+    sum to the team reward and the default stays. ``env`` is a :class:`JaxMARLEnv`, or one
+    wrapped (``LogWrapper``); ``kwargs`` go to ``CTRolloutManager``.
+    """
+    from jaxmarl.wrappers.baselines import CTRolloutManager
+
+    manager = CTRolloutManager(env, batch_size=batch_size, **kwargs)
+    base = env
+    while not isinstance(base, JaxMARLEnv) and hasattr(base, "_env"):
+        base = base._env
+    if not isinstance(base, JaxMARLEnv):
+        raise TypeError(f"env is {type(env).__name__}: allowed a JaxMARLEnv, or one wrapped")
+    if base.cfg.reward_mode == "team":
+        first = manager.training_agents[0]
+        manager.global_reward = lambda rewards: rewards[first]
+    return manager
