@@ -120,9 +120,8 @@ def test_log_wrapper_returns_are_the_summed_team_rewards():
         assert np.all(np.asarray(info["returned_episode_lengths"])[:, end] == LENGTH)
 
 
-def test_ct_rollout_manager_batches_64_environments_under_jit():
-    base = JaxMARLEnv(jaxuav.EnvConfig(episode_length=LENGTH, obs_mode="features"))
-    env = CTRolloutManager(LogWrapper(base), batch_size=NUM_ENVS)
+def batch_rollout(env, key, steps: int):
+    """``(first obs, [steps] of (obs, rewards, dones, infos))`` of random play, jitted."""
 
     def rollout(key):
         key_reset, key_run = jax.random.split(key)
@@ -133,11 +132,18 @@ def test_ct_rollout_manager_batches_64_environments_under_jit():
             keys = jax.random.split(key_act, env.num_agents)
             actions = {a: env.batch_sample(k, a) for a, k in zip(env.agents, keys, strict=True)}
             obs, state, reward, done, info = env.batch_step(key_step, state, actions)
-            return state, (obs, reward["__all__"], reward["uav_0"], done["__all__"])
+            return state, (obs, reward, done, info)
 
-        return jax.lax.scan(body, state, jax.random.split(key_run, 2 * LENGTH))[1], obs
+        return obs, jax.lax.scan(body, state, jax.random.split(key_run, steps))[1]
 
-    (obs, global_reward, reward, done), first = jax.jit(rollout)(jax.random.key(3))
+    return jax.jit(rollout)(key)
+
+
+def test_ct_rollout_manager_batches_64_environments_under_jit():
+    base = JaxMARLEnv(jaxuav.EnvConfig(episode_length=LENGTH, obs_mode="features"))
+    env = CTRolloutManager(LogWrapper(base), batch_size=NUM_ENVS)
+    first, (obs, rewards, dones, _) = batch_rollout(env, jax.random.key(3), 2 * LENGTH)
+    global_reward, reward, done = rewards["__all__"], rewards["uav_0"], dones["__all__"]
     width = jaxuav.env.observation_size(base.cfg) + base.num_agents  # + agent id
     assert first["uav_0"].shape == (NUM_ENVS, width)
     assert obs["uav_1"].shape == (2 * LENGTH, NUM_ENVS, width)
@@ -153,23 +159,10 @@ def test_the_rollout_manager_gives_the_team_reward_as_the_global_one(reward_mode
 
     cfg = jaxuav.EnvConfig(episode_length=LENGTH, obs_mode="features", reward_mode=reward_mode)
     env = rollout_manager(LogWrapper(JaxMARLEnv(cfg)), batch_size=8)
-
-    def rollout(key):
-        key_reset, key_run = jax.random.split(key)
-        _, state = env.batch_reset(key_reset)
-
-        def body(state, key):
-            key_act, key_step = jax.random.split(key)
-            keys = jax.random.split(key_act, env.num_agents)
-            actions = {a: env.batch_sample(k, a) for a, k in zip(env.agents, keys, strict=True)}
-            _, state, reward, _, info = env.batch_step(key_step, state, actions)
-            agents = jnp.stack([reward[a] for a in env.agents])
-            return state, (reward["__all__"], agents, info["team_reward"])
-
-        return jax.lax.scan(body, state, jax.random.split(key_run, LENGTH))[1]
-
-    global_reward, agents, team = jax.jit(rollout)(jax.random.key(5))
-    np.testing.assert_allclose(global_reward, team, rtol=1e-5)
+    _, (_, rewards, _, infos) = batch_rollout(env, jax.random.key(5), LENGTH)
+    team = infos["team_reward"]
+    np.testing.assert_allclose(rewards["__all__"], team, rtol=1e-5)
     if reward_mode == "per_agent":
-        np.testing.assert_allclose(agents.sum(axis=1), team, rtol=1e-5)  # [T, A, B]
+        summed = sum(rewards[a] for a in env.agents)
+        np.testing.assert_allclose(summed, team, rtol=1e-5)
     assert float(np.asarray(team).max()) > 0
