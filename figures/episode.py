@@ -61,13 +61,25 @@ def draw(trace: dict, users_xy_m, area_m: float, p_max_w: float, levels: int, li
         serving = trace["association"][step]
         labels = stream_labels(trace["power_w"][step], p_max_w, levels)
         for g, (x, y) in enumerate(users_xy_m):
-            ax_map.scatter(x, y, marker="s", s=60, color=COLOURS[serving[g] % len(COLOURS)])
+            colour = COLOURS[serving[g] % len(COLOURS)]
+            ax_map.scatter(x, y, marker="s", s=60, color=colour, zorder=2)
             ax_map.annotate(f"user {g}: {labels[g]}", (x, y), (6, 6), textcoords="offset points")
         for a in range(num_uavs):
             colour = COLOURS[a % len(COLOURS)]
             path = uav_xy[: step + 1, a]
             ax_map.plot(path[:, 0], path[:, 1], color=colour, alpha=0.5)
-            ax_map.scatter(*path[-1], marker="^", s=120, color=colour, label=f"drone {a}", zorder=3)
+            # Above the users, edged in black: a drone over a user it serves (same colour)
+            # stays visible.
+            ax_map.scatter(
+                *path[-1],
+                marker="^",
+                s=120,
+                color=colour,
+                edgecolors="black",
+                linewidths=1.2,
+                label=f"drone {a}",
+                zorder=4,
+            )
         ax_map.legend(loc="upper left", bbox_to_anchor=(0, -0.12), ncol=num_uavs, frameon=False)
         ax_reward.clear()
         ax_reward.plot(np.arange(1, step + 2), team[: step + 1], color="black")

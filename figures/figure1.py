@@ -57,9 +57,7 @@ def plot_run(run_dir, out: Path | None = None, window: int = 50, lines=None) -> 
     if "stream_reward" in m:
         streams = m["stream_reward"].mean(axis=0)  # [E, G, W]
         num_users, num_pilots = streams.shape[1:]
-        labels = [
-            f"user {g + 1}, pilot {w + 1}" for g in range(num_users) for w in range(num_pilots)
-        ]
+        labels = [f"user {g}, pilot {w}" for g in range(num_users) for w in range(num_pilots)]
         if len(labels) > 8:  # a legend of every stream would not fit
             labels = [None] * len(labels)
         ax.stackplot(episodes, streams.reshape(len(episodes), -1).T, labels=labels, alpha=0.8)
