@@ -220,6 +220,12 @@ def test_every_physical_constant_is_a_flag():
     assert config.physical == {"height_m": 50.0, "noise_w": 1e-9, "num_antennas": 64.0}
 
 
+@pytest.mark.parametrize("index", ["5", "-1"])
+def test_a_study_worker_index_out_of_range_is_one_line(index, tmp_path, capsys):
+    argv = ["--workers", "2", "--worker-index", index, "--partial", str(tmp_path / "p.json")]
+    refused(study.main, argv, capsys, "--worker-index", root=tmp_path)
+
+
 def test_sweep_and_study_keep_the_same_rules(thesis, capsys):
     out = ["--out", str(thesis.parent), "--name", "thesis", "--overwrite"]
     argv = ["--axis", "antennas", "--values", "64", "--preset", "tiny", "--seeds", "1", *out]

@@ -544,6 +544,11 @@ def main(argv=None) -> dict:
     if args.workers < 1:
         fail(f"workers={args.workers} is out of range: allowed an integer >= 1")
     if args.worker_index is not None:
+        if not 0 <= args.worker_index < args.workers or args.partial is None:
+            fail(
+                f"--worker-index {args.worker_index} is out of range: allowed [0, "
+                f"{args.workers - 1}] with --partial (it is set by train.study for its workers)"
+            )
         return run_worker(args)
     for name in ("episodes", "episode_length"):
         value = getattr(args, name)
