@@ -10,14 +10,16 @@ import numpy as np
 
 import jaxuav
 from jaxuav.config import INT32_MAX, INT32_RANGE, require, require_choice
-from train.algos.shaping import MAX_ASSIGNMENTS, POTENTIALS, num_assignments
 
 EPS_SCHEDULES = ("exponential", "linear")
 TARGET_UPDATE_UNITS = ("episodes", "steps")
 OPTIMIZERS = ("adam", "adam_dense", "sparse_adam")
 LEARNERS = ("iql", "vdn")  # train.algos.team
 LOSSES = ("squared", "huber")
-SHAPING_POTENTIALS = POTENTIALS  # train.algos.shaping
+SHAPING_POTENTIALS = ("coverage", "matching")  # train.algos.shaping
+POTENTIALS = SHAPING_POTENTIALS
+#: The most one-to-one assignments the matching potential enumerates (a static table).
+MAX_ASSIGNMENTS = 100_000
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
@@ -329,6 +331,12 @@ def _check_options(cfg: DQNConfig) -> None:
         "an integer in [0, 2**32 - 1]",
     )
     jaxuav.validate_physics(cfg.env, **cfg.physical)
+
+
+def num_assignments(num_uavs: int, num_users: int) -> int:
+    """One-to-one assignments between the smaller and the larger set: ``n! / (n - k)!``."""
+    small, large = sorted((num_uavs, num_users))
+    return int(np.prod(np.arange(large - small + 1, large + 1, dtype=np.float64)))
 
 
 def chunk_size(config: DQNConfig) -> int:

@@ -32,15 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-POTENTIALS = ("coverage", "matching")
-#: The most one-to-one assignments the matching potential enumerates (a static table).
-MAX_ASSIGNMENTS = 100_000
-
-
-def num_assignments(num_uavs: int, num_users: int) -> int:
-    """One-to-one assignments between the smaller and the larger set: ``n! / (n - k)!``."""
-    small, large = sorted((num_uavs, num_users))
-    return int(np.prod(np.arange(large - small + 1, large + 1, dtype=np.float64)))
+from train.config import MAX_ASSIGNMENTS, POTENTIALS, num_assignments  # noqa: F401  (public here too)
 
 
 def assignments(num_uavs: int, num_users: int) -> np.ndarray:
